@@ -1,0 +1,29 @@
+# Two entry points on a fresh machine: `make run` (train BSAC on FreeFloating) and `make test`.
+# Each creates .venv on first use. torch is installed first, pinned, so that pip takes the
+# CPU build instead of resolving a multi-GB CUDA build.
+PY ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+TORCH ?= torch==2.13.0
+ARGS ?=
+
+$(BIN)/.installed: pyproject.toml
+	test -x $(BIN)/python || $(PY) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q "$(TORCH)"
+	$(BIN)/python -m pip install -q -e ".[dev]"
+	touch $@
+
+.PHONY: install run test bench
+install: $(BIN)/.installed
+
+run: $(BIN)/.installed
+	MUJOCO_GL=egl $(BIN)/python recipes/bsac_freefloating.py $(ARGS)
+
+test: $(BIN)/.installed
+	MUJOCO_GL=egl $(BIN)/python -m pytest -q -n 2 tests
+
+bench: $(BIN)/.installed
+	$(BIN)/python benchmarks/env_throughput.py
+	$(BIN)/python benchmarks/transform_overhead.py
+	$(BIN)/python benchmarks/update_throughput.py
