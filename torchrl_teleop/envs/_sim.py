@@ -1,0 +1,325 @@
+"""The FreeFloating simulator core: N MuJoCo robots stepped together, in NumPy.
+
+Both front ends (the TorchRL :class:`~torchrl_teleop.envs.FreeFloatingEnv` and the
+Gymnasium ``FreeFloating-v0``) sit on :class:`FreeFloatingSim`, so they share one
+definition of the state, the reward and the reset distribution.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+MODES = ("free-floating", "fixed-base")
+MODEL_FILES = {"free-floating": "free_floating.xml", "fixed-base": "fixed_base.xml"}
+N_JOINTS = 3
+#: Length of the state vector per mode: Eq. 6 (2n + 31) and Eq. 5 (2n + 19) with n = 3.
+OBS_DIM = {"free-floating": 2 * N_JOINTS + 31, "fixed-base": 2 * N_JOINTS + 19}
+
+
+def model_dir() -> Path:
+    """The folder holding the MJCF files (``envs/`` in a checkout, package data in a wheel)."""
+    try:
+        root = resources.files("torchrl_teleop._mjcf")
+        path = Path(str(root))
+        if (path / "free_floating.xml").exists():
+            return path
+    except (ModuleNotFoundError, TypeError):
+        pass
+    path = Path(__file__).resolve().parents[2] / "envs"
+    if not (path / "free_floating.xml").exists():
+        raise FileNotFoundError(f"FreeFloating MJCF files not found (looked in {path})")
+    return path
+
+
+def _check_choice(name, value, allowed):
+    if value not in allowed:
+        raise ValueError(f"{name}={value!r} is not supported; allowed values: {list(allowed)}")
+
+
+def _check_positive(name, value, strict=True):
+    ok = value > 0 if strict else value >= 0
+    if not (isinstance(value, (int, float)) and math.isfinite(value) and ok):
+        raise ValueError(f"{name}={value!r} must be a {'positive' if strict else 'non-negative'} finite number")
+
+
+def rotmat_to_rpy(mat: np.ndarray) -> np.ndarray:
+    """Roll, pitch, yaw (Z-Y-X Tait-Bryan: R = Rz(yaw) Ry(pitch) Rx(roll)) of rotation matrices.
+
+    ``mat`` has shape (..., 9) (MuJoCo's row-major xmat) or (..., 3, 3).
+    """
+    m = mat.reshape(*mat.shape[: -1 if mat.shape[-1] == 9 else -2], 3, 3)
+    roll = np.arctan2(m[..., 2, 1], m[..., 2, 2])
+    pitch = np.arcsin(np.clip(-m[..., 2, 0], -1.0, 1.0))
+    yaw = np.arctan2(m[..., 1, 0], m[..., 0, 0])
+    return np.stack([roll, pitch, yaw], axis=-1)
+
+
+@dataclass
+class RewardWeights:
+    """Weights of Eq. 7-10; the defaults are the paper's."""
+
+    w1: float = -1.0
+    w2: float = -0.1
+    w3: float = -0.1
+    w4: float = -0.1
+    C: float = 100.0
+    C_obs: float = -1.0
+
+
+@dataclass
+class SimConfig:
+    mode: str = "free-floating"
+    num_envs: int = 1
+    frame_skip: int = 10
+    timestep: float = 0.004
+    integrator: str = "RK4"
+    max_episode_steps: int = 250
+    success_threshold: float = 0.05
+    target_center: tuple = (-0.25, -0.75, 1.0)
+    target_half_range: tuple = (0.15, 0.15, 0.0)
+    q_noise: float = math.pi / 6
+    qvel_noise: float = 0.005
+    obstacles: tuple = ()  # ((x, y, z, radius), ...)
+    reward: RewardWeights = field(default_factory=RewardWeights)
+
+    def validate(self):
+        _check_choice("mode", self.mode, MODES)
+        _check_choice("integrator", self.integrator, ("RK4", "Euler", "implicit", "implicitfast"))
+        if not (isinstance(self.num_envs, int) and self.num_envs >= 1):
+            raise ValueError(f"num_envs={self.num_envs!r} must be an integer >= 1")
+        if not (isinstance(self.frame_skip, int) and self.frame_skip >= 1):
+            raise ValueError(f"frame_skip={self.frame_skip!r} must be an integer >= 1")
+        if not (isinstance(self.max_episode_steps, int) and self.max_episode_steps >= 1):
+            raise ValueError(f"max_episode_steps={self.max_episode_steps!r} must be an integer >= 1")
+        _check_positive("timestep", self.timestep)
+        _check_positive("success_threshold", self.success_threshold)
+        _check_positive("q_noise", self.q_noise, strict=False)
+        _check_positive("qvel_noise", self.qvel_noise, strict=False)
+        for name in ("target_center", "target_half_range"):
+            v = getattr(self, name)
+            if len(v) != 3:
+                raise ValueError(f"{name}={v!r} must have 3 values (x, y, z)")
+        if any(h < 0 for h in self.target_half_range):
+            raise ValueError(f"target_half_range={self.target_half_range!r} must be non-negative")
+        for o in self.obstacles:
+            if len(o) != 4 or o[3] <= 0:
+                raise ValueError(f"obstacles entry {o!r} must be (x, y, z, radius) with radius > 0")
+
+
+def _build_model(cfg: SimConfig) -> mujoco.MjModel:
+    path = model_dir() / MODEL_FILES[cfg.mode]
+    spec = mujoco.MjSpec.from_file(str(path))
+    spec.option.timestep = cfg.timestep
+    spec.option.integrator = {
+        "Euler": mujoco.mjtIntegrator.mjINT_EULER,
+        "RK4": mujoco.mjtIntegrator.mjINT_RK4,
+        "implicit": mujoco.mjtIntegrator.mjINT_IMPLICIT,
+        "implicitfast": mujoco.mjtIntegrator.mjINT_IMPLICITFAST,
+    }[cfg.integrator]
+    for i, (x, y, z, r) in enumerate(cfg.obstacles):
+        body = spec.worldbody.add_body(name=f"obstacle{i}", pos=[x, y, z])
+        body.add_geom(
+            name=f"obstacle{i}",
+            type=mujoco.mjtGeom.mjGEOM_SPHERE,
+            size=[r, 0, 0],
+            rgba=[0.85, 0.2, 0.2, 0.6],
+            contype=0,
+            conaffinity=0,
+        )
+    return spec.compile()
+
+
+class FreeFloatingSim:
+    """``num_envs`` FreeFloating robots, each with its own MjModel (so that physical
+    parameters can differ per robot) and MjData.
+
+    State layout (``obs``), per robot, all in the world frame:
+
+    ===================== ======= =====================================================
+    field                 size    content
+    ===================== ======= =====================================================
+    q                     3       joint angles (rad)
+    q_dot                 3       joint velocities (rad/s)
+    p_e                   6       end-effector position (m) and orientation (roll, pitch, yaw)
+    v_e                   6       end-effector linear (m/s) and angular (rad/s) velocity
+    p_b (free-floating)   6       base position and orientation (roll, pitch, yaw)
+    v_b (free-floating)   6       base linear and angular velocity
+    p_target              6       target position and orientation (always zero angles)
+    d                     1       end-effector-to-target distance (m)
+    ===================== ======= =====================================================
+
+    Orientations are Z-Y-X Tait-Bryan angles (R = Rz(yaw) Ry(pitch) Rx(roll)) in radians,
+    each in (-pi, pi]; the arm moves in a plane, so the angle that changes is the yaw, and
+    roll and pitch stay near zero (away from the pitch = +/-pi/2 singularity).
+    """
+
+    def __init__(self, cfg: SimConfig, seed: int | None = None):
+        cfg.validate()
+        self.cfg = cfg
+        self.n = cfg.num_envs
+        self.models = [_build_model(cfg) for _ in range(self.n)]
+        self.datas = [mujoco.MjData(m) for m in self.models]
+        m = self.models[0]
+        self.free = cfg.mode == "free-floating"
+        self.obs_dim = OBS_DIM[cfg.mode]
+        self.base_id = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "base")
+        self.ee_site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "end_effector")
+        self.ee_geom = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "end_effector")
+        self.joint_qpos = np.array([m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, f"joint{i + 1}")] for i in range(N_JOINTS)])
+        self.joint_qvel = np.array([m.jnt_dofadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, f"joint{i + 1}")] for i in range(N_JOINTS)])
+        self.ctrl_low = m.actuator_ctrlrange[:, 0].copy()
+        self.ctrl_high = m.actuator_ctrlrange[:, 1].copy()
+        self.nominal_base_mass = float(m.body_mass[self.base_id])
+        self.nominal_base_inertia = m.body_inertia[self.base_id].copy()
+        self.init_qpos = m.qpos0.copy()
+        # The robot's own geoms, for collision checks against obstacles.
+        self.robot_geoms = np.array([g for g in range(m.ngeom) if m.body_rootid[m.geom_bodyid[g]] == self.base_id], dtype=int)
+        self.obstacle_geoms = np.array([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"obstacle{i}") for i in range(len(cfg.obstacles))], dtype=int)
+        self.target_pos = np.zeros((self.n, 3))
+        self.prev_action = np.zeros((self.n, N_JOINTS))
+        self.steps = np.zeros(self.n, dtype=np.int64)
+        self._vel = np.zeros(6)
+        self.rng = np.random.default_rng(seed)
+        self.reset()
+        # The first reset() after construction draws from the fresh seed, like
+        # Gymnasium's reset(seed=...), so both front ends agree for one seed.
+        self.rng = np.random.default_rng(seed)
+
+    # ------------------------------------------------------------------ seeding, reset
+    def seed(self, seed: int | None):
+        self.rng = np.random.default_rng(seed)
+
+    def reset(self, mask: np.ndarray | None = None, target_pos: np.ndarray | None = None):
+        """Reset the robots where ``mask`` is True (all when None); returns the full state batch."""
+        idx = np.arange(self.n) if mask is None else np.flatnonzero(mask)
+        cfg = self.cfg
+        center = np.asarray(cfg.target_center)
+        half = np.asarray(cfg.target_half_range)
+        for i in idx:
+            m, d = self.models[i], self.datas[i]
+            mujoco.mj_resetData(m, d)
+            d.qpos[self.joint_qpos] += self.rng.uniform(-cfg.q_noise, cfg.q_noise, N_JOINTS)
+            d.qvel[self.joint_qvel] = self.rng.uniform(-cfg.qvel_noise, cfg.qvel_noise, N_JOINTS)
+            tgt = center + self.rng.uniform(-1.0, 1.0, 3) * half if target_pos is None else np.asarray(target_pos)[i]
+            self.target_pos[i] = tgt
+            d.mocap_pos[0] = tgt
+            mujoco.mj_forward(m, d)
+            self.prev_action[i] = 0.0
+            self.steps[i] = 0
+        return self.observe()
+
+    # ------------------------------------------------------------------ physics
+    def step(self, action: np.ndarray, mask: np.ndarray | None = None):
+        """Apply ``action`` (num_envs, 3) for one control step; returns a dict of batches.
+
+        Commands are clipped to the torque limits (the motors cannot exceed them).
+        """
+        action = np.clip(np.asarray(action, dtype=np.float64).reshape(self.n, N_JOINTS), self.ctrl_low, self.ctrl_high)
+        idx = range(self.n) if mask is None else np.flatnonzero(mask)
+        fs = self.cfg.frame_skip
+        for i in idx:
+            d = self.datas[i]
+            d.ctrl[:] = action[i]
+            mujoco.mj_step(self.models[i], d, fs)
+        self.steps[list(idx)] += 1
+        obs = self.observe()
+        out = self.reward(obs, action)
+        self.prev_action[list(idx)] = action[list(idx)]
+        out["observation"] = obs
+        out["truncated"] = (self.steps >= self.cfg.max_episode_steps) & ~out["success"]
+        out["terminated"] = out["success"].copy()
+        return out
+
+    def observe(self) -> np.ndarray:
+        obs = np.empty((self.n, self.obs_dim))
+        vel = self._vel
+        for i, (m, d) in enumerate(zip(self.models, self.datas)):
+            o = obs[i]
+            o[0:3] = d.qpos[self.joint_qpos]
+            o[3:6] = d.qvel[self.joint_qvel]
+            o[6:9] = d.site_xpos[self.ee_site]
+            o[9:12] = rotmat_to_rpy(d.site_xmat[self.ee_site])
+            mujoco.mj_objectVelocity(m, d, mujoco.mjtObj.mjOBJ_SITE, self.ee_site, vel, 0)
+            o[12:15] = vel[3:]
+            o[15:18] = vel[:3]
+            k = 18
+            if self.free:
+                o[18:21] = d.xpos[self.base_id]
+                o[21:24] = rotmat_to_rpy(d.xmat[self.base_id])
+                mujoco.mj_objectVelocity(m, d, mujoco.mjtObj.mjOBJ_BODY, self.base_id, vel, 0)
+                o[24:27] = vel[3:]
+                o[27:30] = vel[:3]
+                k = 30
+            o[k : k + 3] = self.target_pos[i]
+            o[k + 3 : k + 6] = 0.0
+        k = self.obs_dim - 7
+        obs[:, -1] = np.linalg.norm(obs[:, 6:9] - obs[:, k : k + 3], axis=-1)
+        return obs
+
+    def collisions(self) -> np.ndarray:
+        """Whether any robot geom overlaps an obstacle sphere, per robot."""
+        out = np.zeros(self.n, dtype=bool)
+        if len(self.obstacle_geoms) == 0:
+            return out
+        for i, (m, d) in enumerate(zip(self.models, self.datas)):
+            for og in self.obstacle_geoms:
+                for rg in self.robot_geoms:
+                    if mujoco.mj_geomDistance(m, d, int(rg), int(og), 0.05, None) < 0:
+                        out[i] = True
+                        break
+                if out[i]:
+                    break
+        return out
+
+    def reward(self, obs: np.ndarray, action: np.ndarray) -> dict:
+        """Eq. 7-10 from the state after the step and the applied command."""
+        w = self.cfg.reward
+        dist = obs[:, -1]
+        v_e = np.linalg.norm(obs[:, 12:18], axis=-1)
+        v_b = np.linalg.norm(obs[:, 24:30], axis=-1) if self.free else np.zeros(self.n)
+        collision = self.collisions()
+        success = dist <= self.cfg.success_threshold
+        r_task = w.w1 * dist + w.w2 * np.log(dist + 1e-6)
+        r_constraint = w.w3 * np.linalg.norm(action - self.prev_action, axis=-1) + w.w4 * (v_e + v_b) + collision * w.C_obs
+        r_terminal = (success & (self.steps <= self.cfg.max_episode_steps)) * w.C
+        return {
+            "reward": r_task + r_constraint + r_terminal,
+            "r_task": r_task,
+            "r_constraint": r_constraint,
+            "r_terminal": r_terminal,
+            "distance": dist,
+            "success": success,
+            "collision": collision,
+        }
+
+    # ------------------------------------------------------------------ physical parameters
+    def set_base_mass(self, mass, env_ids=None, scale_inertia: bool = True):
+        """Set the base mass (kg) of the given robots; the inertia scales alike by default."""
+        ids = range(self.n) if env_ids is None else np.atleast_1d(env_ids)
+        masses = np.broadcast_to(np.asarray(mass, dtype=float), (len(list(ids)),))
+        for i, mval in zip(ids, masses):
+            if not (math.isfinite(mval) and mval > 0):
+                raise ValueError(f"mass={mval!r} must be a positive finite number (kg)")
+            m = self.models[int(i)]
+            m.body_mass[self.base_id] = mval
+            if scale_inertia:
+                m.body_inertia[self.base_id] = self.nominal_base_inertia * (mval / self.nominal_base_mass)
+            # Derived constants (subtree masses etc.) follow the new mass.
+            mujoco.mj_setConst(m, self.datas[int(i)])
+
+    def base_mass(self) -> np.ndarray:
+        return np.array([m.body_mass[self.base_id] for m in self.models])
+
+    def momentum(self, i: int = 0) -> tuple[np.ndarray, np.ndarray]:
+        """Total linear and angular momentum (about the world origin) of robot ``i``."""
+        m, d = self.models[i], self.datas[i]
+        mujoco.mj_subtreeVel(m, d)
+        total_mass = m.body_subtreemass[0]
+        lin = d.subtree_linvel[0] * total_mass
+        return lin.copy(), d.subtree_angmom[0].copy()

@@ -1,0 +1,260 @@
+"""FreeFloatingEnv: the paper's free-floating space-robot capture task as a TorchRL env."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from ._sim import MODES, N_JOINTS, OBS_DIM, FreeFloatingSim, RewardWeights, SimConfig
+
+#: Default obstacle layout of the obstacle task (Fig. 8): two spheres beside the target region.
+DEFAULT_OBSTACLES = ((-0.45, -0.62, 1.0, 0.06), (-0.08, -0.90, 1.0, 0.06))
+
+_INFO_KEYS = ("distance", "r_task", "r_constraint", "r_terminal")
+_FLAG_KEYS = ("success", "collision")
+
+
+class FreeFloatingEnv(EnvBase):
+    """A free-floating space robot that must bring its end effector to a target.
+
+    Section IV-A of the BSAC paper: a 60 kg box base on a free joint with a three-link
+    arm (Tables I-II), zero gravity, torque control (+/-0.5 N m per joint), a control step
+    of 0.04 s (10 RK4 steps of 0.004 s), episodes of at most 250 steps (truncated), and
+    success (terminated, reward +C) when the end effector comes within 0.05 m of the
+    target. The MJCF files are ``envs/free_floating.xml``, ``envs/fixed_base.xml`` and
+    ``envs/arm.xml``; their headers explain the geometry chosen where the paper is silent.
+
+    Args:
+        mode: ``"free-floating"`` (state of Eq. 6, 37 values) or ``"fixed-base"``
+            (Eq. 5, 25 values, the base welded to the world).
+        num_envs: number of robots simulated per call; ``None`` (default) gives an
+            unbatched env (batch_size ``[]``), an int N gives batch_size ``[N]``.
+        w1, w2, w3, w4, C, C_obs: reward weights of Eq. 7-10 (the paper's values by
+            default). ``C_obs`` only acts when ``obstacles`` are present.
+        success_threshold: capture distance in metres (0.05).
+        max_episode_steps: truncation horizon T (250).
+        frame_skip, timestep, integrator: physics settings (10, 0.004 s, ``"RK4"``).
+        target_center, target_half_range: the target is drawn uniformly in
+            ``center +/- half_range`` at every reset.
+        q_noise, qvel_noise: reset noise of the joint angles (U(-pi/6, pi/6) about
+            q0 = 0) and velocities (U(-0.005, 0.005)).
+        obstacles: ``True`` for the two spheres of the obstacle task, or a sequence of
+            ``(x, y, z, radius)``; collisions are flagged and penalised by ``C_obs``.
+        seed: seed of the reset distribution.
+        device: torch device of the output tensors (physics run on the CPU).
+
+    Output keys: ``"observation"`` (the state, see :class:`FreeFloatingSim` for the
+    layout and the orientation encoding), ``"reward"``, ``"done"``, ``"terminated"``,
+    ``"truncated"``, and per step ``"distance"``, ``"success"``, ``"collision"`` and the
+    reward terms ``"r_task"``, ``"r_constraint"``, ``"r_terminal"``.
+
+    Physical parameters: :meth:`set_base_mass` changes the base mass (inertia scaled
+    alike), per robot or for all, at any time, also inside an episode.
+
+    Examples:
+        >>> from torchrl.envs.utils import check_env_specs
+        >>> from torchrl_teleop.envs import FreeFloatingEnv
+        >>> env = FreeFloatingEnv(num_envs=4, seed=0)
+        >>> check_env_specs(env)
+        >>> td = env.rollout(10)
+        >>> td["next", "observation"].shape
+        torch.Size([4, 10, 37])
+        >>> env.set_base_mass(30.0)  # Table III: inertia scales with the mass
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 25}
+
+    def __init__(
+        self,
+        mode: str = "free-floating",
+        num_envs: int | None = None,
+        *,
+        w1: float = -1.0,
+        w2: float = -0.1,
+        w3: float = -0.1,
+        w4: float = -0.1,
+        C: float = 100.0,
+        C_obs: float = -1.0,
+        success_threshold: float = 0.05,
+        max_episode_steps: int = 250,
+        frame_skip: int = 10,
+        timestep: float = 0.004,
+        integrator: str = "RK4",
+        target_center=(-0.25, -0.75, 1.0),
+        target_half_range=(0.15, 0.15, 0.0),
+        q_noise: float = math.pi / 6,
+        qvel_noise: float = 0.005,
+        obstacles=False,
+        seed: int | None = None,
+        device="cpu",
+    ):
+        if mode not in MODES:
+            raise ValueError(f"mode={mode!r} is not supported; allowed values: {list(MODES)}")
+        if num_envs is not None and not (isinstance(num_envs, int) and not isinstance(num_envs, bool) and num_envs >= 1):
+            raise ValueError(f"num_envs={num_envs!r} must be None or an integer >= 1")
+        for name, val in dict(w1=w1, w2=w2, w3=w3, w4=w4, C=C, C_obs=C_obs).items():
+            if not (isinstance(val, (int, float)) and math.isfinite(val)):
+                raise ValueError(f"{name}={val!r} must be a finite number")
+        if obstacles is True:
+            obstacles = DEFAULT_OBSTACLES
+        elif obstacles is False or obstacles is None:
+            obstacles = ()
+        self.cfg = SimConfig(
+            mode=mode,
+            num_envs=1 if num_envs is None else num_envs,
+            frame_skip=frame_skip,
+            timestep=timestep,
+            integrator=integrator,
+            max_episode_steps=max_episode_steps,
+            success_threshold=success_threshold,
+            target_center=tuple(target_center),
+            target_half_range=tuple(target_half_range),
+            q_noise=q_noise,
+            qvel_noise=qvel_noise,
+            obstacles=tuple(tuple(o) for o in obstacles),
+            reward=RewardWeights(w1, w2, w3, w4, C, C_obs),
+        )
+        self.cfg.validate()
+        batch_size = torch.Size([]) if num_envs is None else torch.Size([num_envs])
+        super().__init__(device=device, batch_size=batch_size)
+        self.mode = mode
+        self.num_envs = self.cfg.num_envs
+        self.sim = FreeFloatingSim(self.cfg, seed=seed)
+        self._renderer = None
+        self._make_specs()
+
+    # ------------------------------------------------------------------ specs
+    def _make_specs(self):
+        B = self.batch_size
+        dev = self.device
+        obs = {"observation": Unbounded((*B, OBS_DIM[self.mode]), dtype=torch.float32, device=dev)}
+        for k in _INFO_KEYS:
+            obs[k] = Unbounded((*B, 1), dtype=torch.float32, device=dev)
+        for k in _FLAG_KEYS:
+            obs[k] = Categorical(2, (*B, 1), dtype=torch.bool, device=dev)
+        self.observation_spec = Composite(obs, shape=B, device=dev)
+        low = torch.as_tensor(self.sim.ctrl_low, dtype=torch.float32)
+        high = torch.as_tensor(self.sim.ctrl_high, dtype=torch.float32)
+        self.action_spec = Bounded(low.expand(*B, N_JOINTS), high.expand(*B, N_JOINTS), (*B, N_JOINTS), dtype=torch.float32, device=dev)
+        self.reward_spec = Unbounded((*B, 1), dtype=torch.float32, device=dev)
+        self.done_spec = Composite(
+            done=Categorical(2, (*B, 1), dtype=torch.bool, device=dev),
+            terminated=Categorical(2, (*B, 1), dtype=torch.bool, device=dev),
+            truncated=Categorical(2, (*B, 1), dtype=torch.bool, device=dev),
+            shape=B,
+            device=dev,
+        )
+
+    # ------------------------------------------------------------------ helpers
+    def _to_td(self, out: dict) -> TensorDict:
+        B = self.batch_size
+        shape = (self.num_envs,)
+
+        def t(x, dtype=torch.float32, last=None):
+            x = torch.as_tensor(np.asarray(x), dtype=dtype)
+            x = x.reshape(*shape, -1) if last is None else x.reshape(*shape, last)
+            return x.reshape(*B, x.shape[-1]).to(self.device)
+
+        td = {"observation": t(out["observation"])}
+        for k in _INFO_KEYS:
+            td[k] = t(out[k], last=1)
+        for k in _FLAG_KEYS:
+            td[k] = t(out[k], torch.bool, 1)
+        if "reward" in out:
+            td["reward"] = t(out["reward"], last=1)
+            td["terminated"] = t(out["terminated"], torch.bool, 1)
+            td["truncated"] = t(out["truncated"], torch.bool, 1)
+            td["done"] = td["terminated"] | td["truncated"]
+        return TensorDict(td, batch_size=B, device=self.device)
+
+    def _reset_mask(self, tensordict):
+        if tensordict is None:
+            return None
+        mask = tensordict.get("_reset", None)
+        if mask is None:
+            return None
+        return mask.reshape(self.num_envs).cpu().numpy()
+
+    # ------------------------------------------------------------------ EnvBase API
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        mask = self._reset_mask(tensordict)
+        obs = self.sim.reset(mask)
+        sim = self.sim
+        dist = obs[:, -1]
+        zeros = np.zeros(self.num_envs)
+        out = {
+            "observation": obs,
+            "distance": dist,
+            "r_task": zeros,
+            "r_constraint": zeros,
+            "r_terminal": zeros,
+            "success": dist <= sim.cfg.success_threshold,
+            "collision": sim.collisions(),
+        }
+        td = self._to_td(out)
+        false = torch.zeros((*self.batch_size, 1), dtype=torch.bool, device=self.device)
+        td.set("done", false)
+        td.set("terminated", false.clone())
+        td.set("truncated", false.clone())
+        return td
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        action = tensordict.get("action").detach().cpu().numpy().reshape(self.num_envs, N_JOINTS)
+        step_mask = tensordict.get("_step", None)
+        mask = None if step_mask is None else step_mask.reshape(self.num_envs).cpu().numpy()
+        out = self.sim.step(action, mask)
+        return self._to_td(out)
+
+    def _set_seed(self, seed: int | None):
+        self.sim.seed(seed)
+        return seed
+
+    # ------------------------------------------------------------------ physical parameters
+    def set_base_mass(self, mass, env_ids=None, scale_inertia: bool = True) -> None:
+        """Set the base mass in kg (Table III: 30-90 kg; Table X: a gradual reduction).
+
+        Args:
+            mass: a float, or one value per selected robot.
+            env_ids: indices of the robots to change (all when None).
+            scale_inertia: scale the base inertia by ``mass / 60`` as the paper does.
+
+        Takes effect from the next physics step, also in the middle of an episode;
+        :meth:`reset` does not restore it.
+        """
+        self.sim.set_base_mass(mass, env_ids, scale_inertia)
+
+    def base_mass(self) -> torch.Tensor:
+        """The current base mass (kg) of every robot, shape ``(num_envs,)``."""
+        return torch.as_tensor(self.sim.base_mass(), dtype=torch.float32)
+
+    @property
+    def models(self):
+        """The compiled ``mujoco.MjModel`` of each robot (read them; change parameters
+        through :meth:`set_base_mass`)."""
+        return self.sim.models
+
+    # ------------------------------------------------------------------ rendering
+    def render(self, env_index: int = 0, camera: str = "top", width: int = 480, height: int = 480) -> np.ndarray:
+        """An RGB frame (H, W, 3, uint8) of robot ``env_index``; works headless with
+        ``MUJOCO_GL=egl``."""
+        import mujoco
+
+        if self._renderer is None or self._renderer_size != (height, width):
+            self._renderer = mujoco.Renderer(self.sim.models[0], height=height, width=width)
+            self._renderer_size = (height, width)
+        self._renderer.update_scene(self.sim.datas[env_index], camera=camera)
+        return self._renderer.render().copy()
+
+    def close(self, *, raise_if_closed: bool = True):
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+        try:
+            super().close(raise_if_closed=raise_if_closed)
+        except TypeError:
+            super().close()
