@@ -1,0 +1,355 @@
+"""Actor and critic builders for BSAC and its baselines.
+
+The paper's networks (Section IV-A): two hidden layers of 256 ReLU units for
+both the actor and the critic. The actor is a torchrl ``ProbabilisticActor``
+with a ``TanhNormal`` head bounded to the action spec; the critic is an
+ensemble of ``num_nets`` Q-functions stored as stacked weights so that one
+batched matmul per layer evaluates all of them (this is what makes the twin
+critics cheap, see ``benchmarks/update_throughput.py``).
+
+Example:
+    >>> import torch
+    >>> from tensordict import TensorDict
+    >>> from torchrl.data import Bounded
+    >>> from torchrl.envs.utils import ExplorationType, set_exploration_type
+    >>> from torchrl_teleop.modules import make_actor, make_critic
+    >>> spec = Bounded(-torch.ones(3), torch.ones(3), (3,))
+    >>> actor = make_actor("augmented", 56, spec)
+    >>> td = actor(TensorDict({"augmented": torch.randn(4, 56)}, [4]))
+    >>> td["action"].shape, td["action_log_prob"].shape
+    (torch.Size([4, 3]), torch.Size([4]))
+    >>> with set_exploration_type(ExplorationType.DETERMINISTIC):  # evaluation
+    ...     mean_action = actor(TensorDict({"augmented": torch.randn(4, 56)}, [4]))["action"]
+    >>> critic = make_critic(37, 3)  # Q(belief, action) for both twins
+    >>> critic(torch.randn(4, 37), torch.rand(4, 3)).shape
+    torch.Size([2, 4, 1])
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from collections.abc import Sequence
+
+import torch
+from tensordict import TensorDict
+from tensordict.nn import InteractionType, NormalParamExtractor, TensorDictModule
+from torch import nn
+
+from torchrl.data import Bounded, Composite, TensorSpec
+from torchrl.modules import ProbabilisticActor, TanhNormal
+
+__all__ = [
+    "EnsembleQNet",
+    "make_actor",
+    "make_critic",
+    "mlp",
+]
+
+_ACTIVATIONS = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU}
+
+
+def _check_hidden(hidden: Sequence[int]) -> tuple[int, ...]:
+    try:
+        hidden = tuple(int(h) for h in hidden)
+    except TypeError:
+        raise ValueError(f"hidden must be a sequence of positive ints, got {hidden!r}") from None
+    if len(hidden) == 0 or any(h <= 0 for h in hidden):
+        raise ValueError(f"hidden must be a non-empty sequence of positive ints, got {hidden!r}")
+    return hidden
+
+
+def _check_dim(name: str, value) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
+        raise ValueError(f"{name} must be a positive int, got {value!r}")
+    return value
+
+
+def _activation(activation: str) -> type[nn.Module]:
+    try:
+        return _ACTIVATIONS[activation]
+    except KeyError:
+        raise ValueError(
+            f"activation must be one of {sorted(_ACTIVATIONS)}, got {activation!r}"
+        ) from None
+
+
+def mlp(in_dim: int, out_dim: int, hidden: Sequence[int] = (256, 256), activation: str = "relu") -> nn.Sequential:
+    """A plain ``nn.Sequential`` multi-layer perceptron (Linear, act, ..., Linear).
+
+    Example:
+        >>> mlp(37, 1).forward(torch.zeros(2, 37)).shape
+        torch.Size([2, 1])
+    """
+    hidden = _check_hidden(hidden)
+    act = _activation(activation)
+    layers: list[nn.Module] = []
+    dims = (_check_dim("in_dim", in_dim), *hidden)
+    for d_in, d_out in zip(dims[:-1], dims[1:]):
+        layers += [nn.Linear(d_in, d_out), act()]
+    layers.append(nn.Linear(dims[-1], _check_dim("out_dim", out_dim)))
+    return nn.Sequential(*layers)
+
+
+def _action_leaf(action_spec: TensorSpec) -> Bounded:
+    if isinstance(action_spec, Composite):
+        if "action" not in action_spec.keys():
+            raise ValueError(
+                "action_spec is a Composite without an 'action' entry; pass the action's own spec"
+            )
+        action_spec = action_spec["action"]
+    if not isinstance(action_spec, Bounded):
+        raise ValueError(
+            "action_spec must be a Bounded spec (the TanhNormal head maps onto its box), "
+            f"got {type(action_spec).__name__}"
+        )
+    return action_spec
+
+
+def make_actor(
+    in_key,
+    in_dim: int,
+    action_spec: TensorSpec,
+    hidden: Sequence[int] = (256, 256),
+    *,
+    activation: str = "relu",
+    out_key="action",
+) -> ProbabilisticActor:
+    """The tanh-Gaussian policy pi(a | x) as a torchrl ``ProbabilisticActor``.
+
+    The network maps ``in_key`` (``"augmented"`` for BSAC/SACAS, ``"observation"``
+    for Mapping and delay-free SAC) to ``loc`` and ``scale`` (torchrl's
+    ``NormalParamExtractor``: biased softplus, lower bound 1e-4); the
+    ``TanhNormal`` head squashes the sample into the box of ``action_spec``.
+    It writes ``out_key`` and ``"action_log_prob"``.
+
+    The default interaction type is RANDOM (a sample), which is what data
+    collection wants; for evaluation wrap calls in
+    ``set_exploration_type(ExplorationType.DETERMINISTIC)``, which returns the
+    squashed mean ``mid + half * tanh(loc)``.
+
+    Args:
+        in_key: the tensordict key the policy reads at deployment.
+        in_dim: the size of that input (e.g. 56 = 37 + 6 * 3 + 1 for the
+            augmented state with history 6 on a 37-dim observation).
+        action_spec: a ``Bounded`` spec (or a ``Composite`` holding ``"action"``).
+        hidden: hidden layer widths; the paper uses (256, 256).
+        activation: ``"relu"`` (paper), ``"tanh"`` or ``"elu"``.
+        out_key: where the action is written.
+
+    Example:
+        >>> from torchrl.data import Bounded
+        >>> spec = Bounded(-torch.ones(3), torch.ones(3), (3,))
+        >>> actor = make_actor("observation", 37, spec, hidden=(64, 64))
+        >>> actor(TensorDict({"observation": torch.zeros(37)}))["action"].shape
+        torch.Size([3])
+    """
+    spec = _action_leaf(action_spec)
+    act_dim = _check_dim("action_spec.shape[-1]", int(spec.shape[-1]) if len(spec.shape) else 0)
+    net = nn.Sequential(*mlp(in_dim, 2 * act_dim, hidden, activation), NormalParamExtractor())
+    module = TensorDictModule(net, in_keys=[in_key], out_keys=["loc", "scale"])
+    low = spec.space.low.clone()
+    high = spec.space.high.clone()
+    return ProbabilisticActor(
+        module,
+        in_keys=["loc", "scale"],
+        out_keys=[out_key],
+        spec=spec.clone(),
+        distribution_class=TanhNormal,
+        distribution_kwargs={"low": low, "high": high},
+        return_log_prob=True,
+        default_interaction_type=InteractionType.RANDOM,
+    )
+
+
+class EnsembleQNet(nn.Module):
+    """``num_nets`` independent Q(s, a) MLPs evaluated as one batched network.
+
+    Layer ``k`` of all members is one weight of shape ``(num_nets, d_in, d_out)``
+    and one bias of shape ``(num_nets, 1, d_out)``, so a forward pass is one
+    ``baddbmm`` per layer for all critics instead of one ``addmm`` per layer per
+    critic. Each member is initialised like an ``nn.Linear`` stack
+    (U(-1/sqrt(fan_in), 1/sqrt(fan_in)) for weights and biases), independently.
+
+    ``forward(obs, action)`` takes ``(*B, obs_dim)`` and ``(*B, act_dim)``
+    (shared by all members) and returns ``(num_nets, *B, 1)``.
+
+    :meth:`functional` evaluates the same network with another list of
+    tensors (the target copy, or detached weights) without touching module
+    state; the loss uses it for the target critic and the actor term.
+
+    Example:
+        >>> q = EnsembleQNet(37, 3, hidden=(256, 256), num_nets=2)
+        >>> q(torch.zeros(5, 37), torch.zeros(5, 3)).shape
+        torch.Size([2, 5, 1])
+        >>> twins = [mlp(40, 1), mlp(40, 1)]
+        >>> q = EnsembleQNet.from_modules(twins, obs_dim=37)  # same weights as the two MLPs
+    """
+
+    def __init__(
+        self,
+        obs_dim: int,
+        act_dim: int,
+        hidden: Sequence[int] = (256, 256),
+        num_nets: int = 2,
+        *,
+        activation: str = "relu",
+    ) -> None:
+        super().__init__()
+        self.obs_dim = _check_dim("obs_dim", obs_dim)
+        self.act_dim = _check_dim("act_dim", act_dim)
+        self.num_nets = _check_dim("num_nets", num_nets)
+        self.hidden = _check_hidden(hidden)
+        if activation != "relu":
+            _activation(activation)  # validates the name
+        self.activation = activation
+        dims = (obs_dim + act_dim, *self.hidden, 1)
+        self.num_layers = len(dims) - 1
+        for k, (d_in, d_out) in enumerate(zip(dims[:-1], dims[1:])):
+            bound = 1.0 / math.sqrt(d_in)
+            w = torch.empty(num_nets, d_in, d_out).uniform_(-bound, bound)
+            b = torch.empty(num_nets, 1, d_out).uniform_(-bound, bound)
+            self.register_parameter(f"weight{k}", nn.Parameter(w))
+            self.register_parameter(f"bias{k}", nn.Parameter(b))
+
+    def extra_repr(self) -> str:
+        return (
+            f"obs_dim={self.obs_dim}, act_dim={self.act_dim}, hidden={self.hidden}, "
+            f"num_nets={self.num_nets}, activation={self.activation!r}"
+        )
+
+    def param_list(self) -> list[torch.Tensor]:
+        """The parameters in the order :meth:`functional` expects (w0, b0, w1, b1, ...)."""
+        out = []
+        for k in range(self.num_layers):
+            out += [getattr(self, f"weight{k}"), getattr(self, f"bias{k}")]
+        return out
+
+    def _act(self, h: torch.Tensor) -> torch.Tensor:
+        if self.activation == "relu":
+            return torch.relu_(h)
+        if self.activation == "tanh":
+            return torch.tanh_(h)
+        return nn.functional.elu(h, inplace=True)
+
+    def functional(self, params: Sequence[torch.Tensor], obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """Evaluate the ensemble with ``params`` (as laid out by :meth:`param_list`)."""
+        batch = obs.shape[:-1]
+        h = torch.cat([obs, action], -1).reshape(1, -1, self.obs_dim + self.act_dim)
+        # The input is shared by all members: expand is a view, baddbmm reads it N times.
+        h = h.expand(self.num_nets, -1, -1)
+        last = self.num_layers - 1
+        for k in range(self.num_layers):
+            h = torch.baddbmm(params[2 * k + 1], h, params[2 * k])
+            if k < last:
+                # In place is safe: baddbmm's backward does not need its output.
+                h = self._act(h)
+        return h.reshape(self.num_nets, *batch, 1)
+
+    def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        return self.functional(self.param_list(), obs, action)
+
+    @classmethod
+    def from_modules(cls, modules: Sequence[nn.Module], obs_dim: int) -> EnsembleQNet:
+        """Stack ``nn.Sequential`` MLPs (Linear, ReLU, ..., Linear) of equal shape.
+
+        Each module must read ``cat([obs, action], -1)``; ``obs_dim`` says where
+        the split is. The weights are copied.
+        """
+        linears = [[m for m in mod.modules() if isinstance(m, nn.Linear)] for mod in modules]
+        if not linears or not linears[0]:
+            raise ValueError("modules must be a non-empty sequence of MLPs made of nn.Linear layers")
+        shapes = [tuple(l.weight.shape for l in ls) for ls in linears]
+        if any(s != shapes[0] for s in shapes):
+            raise ValueError(f"modules must have identical layer shapes, got {shapes}")
+        first = linears[0]
+        in_dim = first[0].in_features
+        if not 0 < obs_dim < in_dim or first[-1].out_features != 1:
+            raise ValueError(
+                f"obs_dim must be in (0, {in_dim}) and the last layer must have 1 output, "
+                f"got obs_dim={obs_dim}, last out_features={first[-1].out_features}"
+            )
+        hidden = tuple(l.out_features for l in first[:-1])
+        out = cls(obs_dim, in_dim - obs_dim, hidden=hidden, num_nets=len(modules))
+        with torch.no_grad():
+            for k in range(len(first)):
+                getattr(out, f"weight{k}").copy_(torch.stack([ls[k].weight.t() for ls in linears]))
+                getattr(out, f"bias{k}").copy_(torch.stack([ls[k].bias[None] for ls in linears]))
+        return out
+
+
+def make_critic(
+    in_dim: int,
+    act_dim: int,
+    hidden: Sequence[int] = (256, 256),
+    num_nets: int = 2,
+    *,
+    activation: str = "relu",
+) -> EnsembleQNet:
+    """The twin critics Q_i(c, a), i < num_nets, as one :class:`EnsembleQNet`.
+
+    ``in_dim`` is the size of the critic input: the belief (37 on FreeFloating)
+    for BSAC, the augmented state for SACAS, the observation for Mapping and
+    delay-free SAC.
+
+    Example:
+        >>> critic = make_critic(37, 3)
+        >>> critic(torch.zeros(8, 37), torch.zeros(8, 3)).shape
+        torch.Size([2, 8, 1])
+    """
+    return EnsembleQNet(in_dim, act_dim, hidden=hidden, num_nets=num_nets, activation=activation)
+
+
+class ListEnsemble(nn.Module):
+    """Runs ``num_nets`` copies of any ``(obs, action) -> (*B, 1)`` module.
+
+    The slow, general fallback of :class:`~torchrl_teleop.objectives.BSACLoss`
+    for critics that are not an :class:`EnsembleQNet`: member ``i`` is a deep
+    copy whose parameters are re-initialised (``reset_parameters``) for every
+    member after the first, so that the twins start different.
+    """
+
+    def __init__(self, module: nn.Module, num_nets: int) -> None:
+        super().__init__()
+        self.num_nets = _check_dim("num_nets", num_nets)
+        members = [module]
+        for _ in range(num_nets - 1):
+            m = copy.deepcopy(module)
+            for sub in m.modules():
+                if hasattr(sub, "reset_parameters"):
+                    sub.reset_parameters()
+            members.append(m)
+        self.members = nn.ModuleList(members)
+        self._names = [n for n, _ in module.named_parameters()]
+
+    def param_list(self) -> list[torch.Tensor]:
+        return [p for m in self.members for p in m.parameters()]
+
+    def functional(self, params: Sequence[torch.Tensor], obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        k = len(self._names)
+        outs = []
+        for i, m in enumerate(self.members):
+            p = dict(zip(self._names, params[i * k : (i + 1) * k]))
+            outs.append(torch.func.functional_call(m, p, (obs, action)))
+        return torch.stack(outs)
+
+    def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        return torch.stack([m(obs, action) for m in self.members])
+
+
+def as_ensemble(qvalue_network: nn.Module, num_nets: int) -> EnsembleQNet | ListEnsemble:
+    """Normalise a critic to an ensemble with ``param_list`` and ``functional``."""
+    if isinstance(qvalue_network, TensorDictModule):
+        qvalue_network = qvalue_network.module
+    if isinstance(qvalue_network, (EnsembleQNet, ListEnsemble)):
+        if qvalue_network.num_nets != num_nets:
+            raise ValueError(
+                f"num_qvalue_nets={num_nets} does not match the critic ensemble's "
+                f"num_nets={qvalue_network.num_nets}"
+            )
+        return qvalue_network
+    if not isinstance(qvalue_network, nn.Module):
+        raise ValueError(
+            f"qvalue_network must be an nn.Module taking (critic_input, action), got {type(qvalue_network).__name__}"
+        )
+    return ListEnsemble(qvalue_network, num_nets)

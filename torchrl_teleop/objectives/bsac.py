@@ -1,0 +1,527 @@
+"""BSACLoss: Belief-State Actor-Critic (the paper's Eq. 24-25) as a TorchRL LossModule.
+
+The actor pi(a | x) reads the agent's information (the augmented state x);
+the twin critics Q_i(b, a) read the privileged belief b (the true robot state
+when the command acts, see docs/keys.md and the delay model). Per row:
+
+    y            = r + gamma * (1 - terminated) * (min_i Qtarget_i(b', a') - alpha * log pi(a' | x')),
+                   a' ~ pi(. | x')                                   (Eq. 24's target)
+    loss_qvalue  = sum_i mean_valid( 0.5 * (Q_i(b, a) - y)^2 )       (Eq. 24)
+    loss_actor   = mean_valid( alpha * log pi(a~ | x) - min_i Q_i(b, a~) ), a~ ~ pi(. | x)  (Eq. 25)
+    loss_alpha   = -log_alpha * mean_valid( log pi(a~ | x) + target_entropy )
+
+Truncated rows bootstrap (only ``terminated`` stops it); rows whose ``valid``
+flag is False (the initial fill of the command channel) contribute nothing:
+``mean_valid(v) = sum(v * valid) / max(sum(valid), 1)``. Invalid rows must
+still hold finite numbers (the delay transforms write zeros there), since
+they are multiplied by 0 rather than gathered out (gathering would make the
+batch shape data dependent).
+
+The baselines are the same loss with other keys (:func:`bsac_keys`): SACAS
+gives the critic the augmented state, Mapping and delay-free SAC give both
+networks the observation.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+import torch
+import torch.nn.functional as F
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import ProbabilisticTensorDictSequential, TensorDictModule, TensorDictParams
+from tensordict.utils import NestedKey
+from torch import nn
+
+from torchrl.data import Composite, TensorSpec
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.modules import TanhNormal
+from torchrl.modules.distributions.utils import rsample_and_log_prob
+from torchrl.objectives.common import LossModule
+from torchrl.objectives.utils import ValueEstimators
+from torchrl.objectives.value import TD0Estimator
+
+from torchrl_teleop.modules import EnsembleQNet, ListEnsemble, as_ensemble
+
+__all__ = ["ALGORITHMS", "BSACLoss", "bsac_keys"]
+
+#: The algorithms :func:`bsac_keys` knows, all trained by :class:`BSACLoss`.
+ALGORITHMS = ("bsac", "sacas", "mapping", "sac")
+
+_LOSS_FUNCTIONS = ("l2", "smooth_l1")
+_LOG_2 = math.log(2.0)
+_HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
+
+
+def bsac_keys(algorithm: str) -> dict:
+    """The ``set_keys`` kwargs that turn :class:`BSACLoss` into ``algorithm``.
+
+    Follows the table in docs/keys.md, so that a recipe differs between the
+    algorithms by keys only:
+
+    - ``"bsac"``: actor on the decision's augmented state, critic on the belief
+      (the defaults).
+    - ``"sacas"``: actor and critic both on the augmented state.
+    - ``"mapping"`` and ``"sac"`` (delay-free): both on ``"observation"``, the
+      policy's own ``"action"``, every row valid.
+
+    Example:
+        >>> bsac_keys("sacas")["belief"]
+        ('next', 'decision_augmented')
+        >>> bsac_keys("sac")["valid"] is None
+        True
+    """
+    if algorithm == "bsac":
+        return {f.name: f.default for f in fields(BSACLoss._AcceptedKeys)}
+    if algorithm == "sacas":
+        keys = bsac_keys("bsac")
+        keys.update(belief=("next", "decision_augmented"), next_belief=("next", "decision_next_augmented"))
+        return keys
+    if algorithm in ("mapping", "sac"):
+        keys = bsac_keys("bsac")
+        keys.update(
+            actor_input="observation",
+            next_actor_input=("next", "observation"),
+            belief="observation",
+            next_belief=("next", "observation"),
+            action="action",
+            valid=None,
+        )
+        return keys
+    raise ValueError(f"algorithm must be one of {ALGORITHMS}, got {algorithm!r}")
+
+
+def _check_key(name: str, key) -> NestedKey:
+    ok = isinstance(key, str) or (
+        isinstance(key, tuple) and len(key) > 0 and all(isinstance(k, str) for k in key)
+    )
+    if not ok:
+        raise ValueError(f"key {name} must be a str or a non-empty tuple of str, got {key!r}")
+    return key
+
+
+class BSACLoss(LossModule):
+    """Belief-State Actor-Critic loss (also SACAS, Mapping and delay-free SAC by keys).
+
+    Args:
+        actor_network (ProbabilisticTensorDictSequential): the stochastic policy,
+            e.g. :func:`torchrl_teleop.modules.make_actor`. It reads one key (its
+            own, e.g. ``"augmented"``); the loss hands it the tensor found at
+            ``actor_input`` / ``next_actor_input`` under that key. A
+            ``ProbabilisticActor`` whose first module maps one key to
+            ``loc, scale`` and whose distribution is ``TanhNormal`` (without
+            ``tanh_loc``) runs on a tensor-only fast path; any other actor is
+            driven through ``get_dist`` (slower, and ``noise`` is ignored).
+        qvalue_network (nn.Module): ``(critic_input, action) -> Q``. An
+            :class:`~torchrl_teleop.modules.EnsembleQNet` (see
+            :func:`~torchrl_teleop.modules.make_critic`) is used as is and must
+            have ``num_qvalue_nets`` members; any other module (or
+            ``TensorDictModule`` wrapping one) returning ``(*B, 1)`` is copied
+            ``num_qvalue_nets`` times with re-initialised parameters.
+
+    Keyword Args:
+        num_qvalue_nets (int): number of critics (the min is taken). Default 2.
+        action_spec (TensorSpec, optional): used for ``target_entropy="auto"``;
+            defaults to the actor's spec.
+        alpha_init (float): initial entropy temperature, > 0. Default 1.0.
+        fixed_alpha (bool): keep alpha at ``alpha_init`` (``log_alpha`` is
+            then a buffer and ``loss_alpha`` carries no gradient). Default False.
+        target_entropy (float or "auto"): "auto" is ``-dim(A)``.
+        gamma (float): discount in [0, 1]. Default 0.99 (paper).
+        loss_function (str): ``"l2"``: 0.5 * (Q - y)^2 as in Eq. 24 (note that
+            torchrl's "l2" has no 0.5); ``"smooth_l1"``: Huber. Default "l2".
+
+    Keys (``set_keys``; see :class:`_AcceptedKeys` and docs/keys.md). All keys
+    are full keys of the row (``("next", "reward")``, not ``"reward"``).
+
+    ``forward(td)`` returns a TensorDict with ``loss_actor``, ``loss_qvalue``,
+    ``loss_alpha`` (each backpropagates only into its own parameters, so
+    their sum can be minimised with one optimiser), ``alpha`` and
+    ``entropy`` (detached). Target critic: ``target_qvalue_network_params``,
+    updated with torchrl's ``SoftUpdate(loss, tau=...)`` or by
+    :class:`~torchrl_teleop.objectives.BSACUpdater`, which also runs the whole
+    update step fast.
+
+    Example:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl.data import Bounded
+        >>> from torchrl.objectives import SoftUpdate
+        >>> from torchrl_teleop.modules import make_actor, make_critic
+        >>> from torchrl_teleop.objectives import BSACLoss, bsac_keys
+        >>> spec = Bounded(-torch.ones(3), torch.ones(3), (3,))
+        >>> actor = make_actor("augmented", 56, spec)
+        >>> loss = BSACLoss(actor, make_critic(37, 3))
+        >>> n = 8
+        >>> td = TensorDict({
+        ...     "belief": torch.randn(n, 37),
+        ...     ("next", "belief"): torch.randn(n, 37),
+        ...     ("next", "decision_augmented"): torch.randn(n, 56),
+        ...     ("next", "decision_next_augmented"): torch.randn(n, 56),
+        ...     ("next", "applied_action"): spec.rand((n,)),
+        ...     ("next", "applied_valid"): torch.ones(n, 1, dtype=torch.bool),
+        ...     ("next", "reward"): torch.randn(n, 1),
+        ...     ("next", "done"): torch.zeros(n, 1, dtype=torch.bool),
+        ...     ("next", "terminated"): torch.zeros(n, 1, dtype=torch.bool),
+        ... }, [n])
+        >>> updater = SoftUpdate(loss, tau=0.005)
+        >>> out = loss(td)
+        >>> (out["loss_actor"] + out["loss_qvalue"] + out["loss_alpha"]).backward()
+        >>> sorted(out.keys())
+        ['alpha', 'entropy', 'loss_actor', 'loss_alpha', 'loss_qvalue']
+        >>> # the delay-free SAC baseline: same class, other keys
+        >>> sac = BSACLoss(make_actor("observation", 37, spec), make_critic(37, 3))
+        >>> sac.set_keys(**bsac_keys("sac"))
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        """The tensordict keys BSACLoss reads (all settable with ``set_keys``).
+
+        Attributes:
+            actor_input: x_j, what the policy saw when it chose the applied
+                command. Default ``("next", "decision_augmented")``.
+            next_actor_input: x_{j+1}. Default ``("next", "decision_next_augmented")``.
+            belief: the critic input b_j (privileged true state). Default ``"belief"``.
+            next_belief: b_{j+1}. Default ``("next", "belief")``.
+            action: the command that acted, u_t. Default ``("next", "applied_action")``.
+            reward: Default ``("next", "reward")``.
+            done: Default ``("next", "done")``; declared for torchrl tooling, not
+                read: only ``terminated`` stops bootstrapping.
+            terminated: Default ``("next", "terminated")``.
+            valid: bool mask of rows to train on. Default
+                ``("next", "applied_valid")``; ``set_keys(valid=None)`` means
+                every row is valid (unlike the other keys, for which ``None``
+                restores the default, as in torchrl).
+        """
+
+        actor_input: NestedKey = ("next", "decision_augmented")
+        next_actor_input: NestedKey = ("next", "decision_next_augmented")
+        belief: NestedKey = "belief"
+        next_belief: NestedKey = ("next", "belief")
+        action: NestedKey = ("next", "applied_action")
+        reward: NestedKey = ("next", "reward")
+        done: NestedKey = ("next", "done")
+        terminated: NestedKey = ("next", "terminated")
+        valid: NestedKey | None = ("next", "applied_valid")
+
+    default_keys = _AcceptedKeys
+    tensor_keys: _AcceptedKeys
+    default_value_estimator = ValueEstimators.TD0
+    SUPPORTED_VALUE_ESTIMATORS = (ValueEstimators.TD0,)
+    out_keys = ["loss_actor", "loss_qvalue", "loss_alpha", "alpha", "entropy"]
+
+    actor_network: TensorDictModule
+    qvalue_network: nn.Module
+    target_qvalue_network_params: TensorDictParams
+
+    def __init__(
+        self,
+        actor_network: ProbabilisticTensorDictSequential,
+        qvalue_network: nn.Module,
+        *,
+        num_qvalue_nets: int = 2,
+        action_spec: TensorSpec | None = None,
+        alpha_init: float = 1.0,
+        fixed_alpha: bool = False,
+        target_entropy: str | float = "auto",
+        gamma: float = 0.99,
+        loss_function: str = "l2",
+    ) -> None:
+        self._in_keys = None
+        super().__init__()
+        if not isinstance(actor_network, ProbabilisticTensorDictSequential):
+            raise ValueError(
+                "actor_network must be a ProbabilisticTensorDictSequential (e.g. a torchrl "
+                f"ProbabilisticActor from make_actor), got {type(actor_network).__name__}"
+            )
+        if isinstance(num_qvalue_nets, bool) or not isinstance(num_qvalue_nets, int) or num_qvalue_nets < 1:
+            raise ValueError(f"num_qvalue_nets must be an int >= 1, got {num_qvalue_nets!r}")
+        if not isinstance(alpha_init, (int, float)) or isinstance(alpha_init, bool) or not alpha_init > 0:
+            raise ValueError(f"alpha_init must be a float > 0, got {alpha_init!r}")
+        if not isinstance(fixed_alpha, bool):
+            raise ValueError(f"fixed_alpha must be True or False, got {fixed_alpha!r}")
+        if loss_function not in _LOSS_FUNCTIONS:
+            raise ValueError(f"loss_function must be one of {_LOSS_FUNCTIONS}, got {loss_function!r}")
+        self.loss_function = loss_function
+        self.num_qvalue_nets = num_qvalue_nets
+        self.fixed_alpha = fixed_alpha
+
+        # Networks are registered as ordinary children (not torchrl's
+        # functional params) so the hot path calls them directly, without
+        # swapping parameters in and out of a stateless module at every call.
+        self.actor_network = actor_network
+        self.qvalue_network = as_ensemble(qvalue_network, num_qvalue_nets)
+        self._actor_in_key = self._actor_key(actor_network)
+        self._setup_fast_actor(actor_network)
+
+        # Target critic: buffers in a TensorDictParams child named
+        # target_<name>_params, which is what torchrl's SoftUpdate looks for
+        # (its source is the qvalue_network_params property below).
+        self.target_qvalue_network_params = TensorDictParams(
+            self.qvalue_network_params.apply(lambda p: nn.Buffer(p.data.clone()), filter_empty=False),
+            no_convert=True,
+        )
+        self._has_update_associated["qvalue_network"] = False
+
+        device = next(self.qvalue_network.parameters()).device
+        log_alpha = torch.tensor(math.log(alpha_init), device=device)
+        if fixed_alpha:
+            self.register_buffer("log_alpha", log_alpha)
+        else:
+            self.register_parameter("log_alpha", nn.Parameter(log_alpha))
+        self.register_buffer("target_entropy", torch.tensor(self._target_entropy(target_entropy, action_spec), device=device))
+        self.make_value_estimator(ValueEstimators.TD0, gamma=gamma)
+
+    # ----------------------------------------------------------------- setup
+    @staticmethod
+    def _actor_key(actor: ProbabilisticTensorDictSequential) -> NestedKey:
+        keys = [k for k in actor.in_keys]
+        if len(keys) != 1:
+            raise ValueError(
+                f"actor_network must read exactly one key (the loss feeds actor_input under it), got in_keys={keys}"
+            )
+        return keys[0]
+
+    def _setup_fast_actor(self, actor: ProbabilisticTensorDictSequential) -> None:
+        """Detect the standard tanh-Gaussian actor and keep what the fast path needs."""
+        self.__dict__["_policy_net"] = None
+        mods = list(actor.module) if isinstance(actor.module, nn.ModuleList) else []
+        if len(mods) != 2:
+            return
+        net, head = mods
+        dist_cls = getattr(head, "distribution_class", None)
+        kwargs = dict(getattr(head, "distribution_kwargs", {}) or {})
+        if (
+            not isinstance(net, TensorDictModule)
+            or dist_cls is not TanhNormal
+            or list(net.out_keys) != list(head.in_keys)
+            or getattr(head, "dist_keys", None) not in (["loc", "scale"], ("loc", "scale"))
+            or kwargs.pop("tanh_loc", False)
+            or kwargs.pop("event_dims", 1) != 1
+            or set(kwargs) - {"low", "high", "upscale", "safe_tanh"}
+        ):
+            return
+        low = torch.as_tensor(kwargs.get("low", -1.0), dtype=torch.float32)
+        high = torch.as_tensor(kwargs.get("high", 1.0), dtype=torch.float32)
+        self.__dict__["_policy_net"] = net.module
+        self.register_buffer("_action_mid", ((high + low) / 2).clone())
+        self.register_buffer("_action_half", ((high - low) / 2).clone())
+
+    def _target_entropy(self, target_entropy, action_spec) -> float:
+        if target_entropy != "auto":
+            if isinstance(target_entropy, bool) or not isinstance(target_entropy, (int, float)):
+                raise ValueError(f"target_entropy must be 'auto' or a float, got {target_entropy!r}")
+            return float(target_entropy)
+        spec = action_spec if action_spec is not None else getattr(self.actor_network, "spec", None)
+        if isinstance(spec, Composite):
+            leaf = None
+            for key in getattr(self.actor_network, "dist_sample_keys", ["action"]):
+                if key in spec.keys(True):
+                    leaf = spec[key]
+            spec = leaf
+        if spec is None or len(spec.shape) == 0:
+            raise ValueError(
+                "target_entropy='auto' needs the action dimension: pass action_spec or a float target_entropy"
+            )
+        return -float(spec.shape[-1])
+
+    @property
+    def qvalue_network_params(self) -> TensorDict:
+        """The online critic parameters (the source of the target's soft update)."""
+        return TensorDict.from_module(self.qvalue_network, as_module=True)
+
+    def _param_lists(self) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+        # Cached under a "_cache" name: LossModule drops those on .to()/_apply.
+        cached = self.__dict__.get("_cache_param_lists")
+        if cached is None:
+            online = self.qvalue_network.param_list()
+            names = {id(p): n for n, p in self.qvalue_network.named_parameters()}
+            target_td = self.target_qvalue_network_params
+            target = [target_td.get(tuple(names[id(p)].split("."))) for p in online]
+            cached = self.__dict__["_cache_param_lists"] = (online, target)
+        return cached
+
+    # ------------------------------------------------------------ keys, etc.
+    def set_keys(self, **kwargs) -> None:
+        """Set the tensordict keys (see :class:`_AcceptedKeys`).
+
+        ``valid=None`` disables the row mask; ``None`` for any other key
+        restores its default.
+        """
+        allowed = [f.name for f in fields(self._AcceptedKeys)]
+        for name, value in kwargs.items():
+            if name not in allowed:
+                raise ValueError(f"{name} is not an accepted key; accepted keys are {allowed}")
+            if value is None and name != "valid":
+                value = getattr(self.default_keys(), name)
+            if value is not None:
+                _check_key(name, value)
+            setattr(self.tensor_keys, name, value)
+        self._forward_value_estimator_keys()
+
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        # The TD(0) target is computed in the loss itself; only in_keys change.
+        self._in_keys = None
+
+    @property
+    def in_keys(self):
+        if self._in_keys is None:
+            k = self.tensor_keys
+            keys = [k.actor_input, k.next_actor_input, k.belief, k.next_belief, k.action, k.reward, k.done, k.terminated]
+            if k.valid is not None:
+                keys.append(k.valid)
+            self._in_keys = list(dict.fromkeys(keys))
+        return self._in_keys
+
+    @in_keys.setter
+    def in_keys(self, values):
+        self._in_keys = values
+
+    def make_value_estimator(self, value_type: ValueEstimators | None = None, **hyperparams):
+        """Only TD(0) is supported: BSAC's target is the one-step soft Bellman backup.
+
+        ``make_value_estimator(ValueEstimators.TD0, gamma=0.95)`` changes the
+        discount; a ``TD0Estimator`` instance is also accepted (its gamma is used).
+        """
+        if value_type is None:
+            value_type = ValueEstimators.TD0
+        if isinstance(value_type, TD0Estimator):
+            gamma = float(value_type.gamma)
+            estimator = value_type
+        elif value_type in (ValueEstimators.TD0, TD0Estimator):
+            unknown = set(hyperparams) - {"gamma", "device"}
+            if unknown:
+                raise ValueError(f"make_value_estimator accepts gamma (and device), got {sorted(unknown)}")
+            gamma = hyperparams.get("gamma", getattr(self, "gamma", 0.99))
+            estimator = None
+        else:
+            raise ValueError(
+                f"value_type must be ValueEstimators.TD0 (the only one BSACLoss supports), got {value_type!r}"
+            )
+        if isinstance(gamma, torch.Tensor):
+            gamma = float(gamma)
+        if isinstance(gamma, bool) or not isinstance(gamma, (int, float)) or not 0.0 <= gamma <= 1.0:
+            raise ValueError(f"gamma must be a float in [0, 1], got {gamma!r}")
+        self.gamma = float(gamma)
+        if estimator is None:
+            estimator = TD0Estimator(gamma=self.gamma, value_network=None)
+        self._value_estimator = estimator
+        self.value_type = ValueEstimators.TD0
+        return self
+
+    @property
+    def alpha(self) -> torch.Tensor:
+        """The current entropy temperature (detached)."""
+        return self.log_alpha.detach().exp()
+
+    # ------------------------------------------------------------- the math
+    def _sample(self, x: torch.Tensor, noise: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
+        """a ~ pi(. | x) (reparametrised) and log pi(a | x), shape (B, A) and (B,)."""
+        net = self._policy_net
+        if net is None:
+            return self._sample_generic(x)
+        loc, scale = net(x)
+        if noise is None:
+            noise = torch.randn_like(loc)
+        u = torch.addcmul(loc, scale, noise)
+        # a = mid + half * tanh(u); torchrl's TanhNormal (SafeTanhTransform +
+        # affine map) gives the same value away from saturation.
+        action = torch.addcmul(self._action_mid, self._action_half, torch.tanh(u))
+        # log N(u; loc, scale) - log|d a / d u|, with
+        # log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u)) (stable), and the
+        # u-independent constants summed once. (u - loc) / scale == noise.
+        per_dim = 2.0 * (u + F.softplus(-2.0 * u)) - scale.log() - 0.5 * noise.square()
+        const = loc.shape[-1] * (_HALF_LOG_2PI + 2.0 * _LOG_2) + self._action_half.log().sum()
+        return action, per_dim.sum(-1) - const
+
+    def _sample_generic(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        td = TensorDict({self._actor_in_key: x}, batch_size=x.shape[:-1])
+        with set_exploration_type(ExplorationType.RANDOM):
+            dist = self.actor_network.get_dist(td)
+        action, log_prob = rsample_and_log_prob(dist)
+        return action, log_prob.reshape(x.shape[:-1])
+
+    def _read(self, td: TensorDictBase) -> tuple:
+        """The input tensors, flattened to (N, d) rows; read once per update."""
+        k = self.tensor_keys
+        get = td.get
+        valid = None
+        if k.valid is not None:
+            valid = get(k.valid).reshape(-1)
+        return (
+            get(k.actor_input).flatten(0, -2),
+            get(k.next_actor_input).flatten(0, -2),
+            get(k.belief).flatten(0, -2),
+            get(k.next_belief).flatten(0, -2),
+            get(k.action).flatten(0, -2),
+            get(k.reward).reshape(-1, 1),
+            get(k.terminated).reshape(-1, 1),
+            valid,
+        )
+
+    def _losses(self, x, next_x, belief, next_belief, action, reward, terminated, valid, noise=None):
+        """The loss terms on plain tensors (the hot path of forward and of BSACUpdater.update).
+
+        ``noise``: optional standard-normal draws of shape (2, N, A): [0] for the
+        actor term's action, [1] for the next action (fixes the randomness in
+        tests); drawn here if None.
+
+        Returns (loss_actor, loss_qvalue, loss_alpha, alpha, entropy), scalars.
+        """
+        qnet = self.qvalue_network
+        online, target = self._param_lists()
+        if noise is None and self._policy_net is not None:
+            noise = torch.randn(2, x.shape[0], action.shape[-1], device=x.device, dtype=x.dtype)
+        noise_now, noise_next = (None, None) if noise is None else (noise[0], noise[1])
+        log_alpha = self.log_alpha
+        alpha = log_alpha.detach().exp()
+        if valid is None:
+            weights = None
+        else:
+            # mean_valid(v) = v . weights; one dot product per loss term.
+            weights = valid.to(reward.dtype)
+            weights = weights / weights.sum().clamp_min(1.0)
+
+        def mean_valid(v):
+            return v.mean() if weights is None else torch.dot(v, weights)
+
+        # Target (Eq. 24): next action from the policy on the next actor input.
+        with torch.no_grad():
+            next_action, next_log_prob = self._sample(next_x, noise_next)
+            next_q = qnet.functional(target, next_belief, next_action).amin(0)
+            next_v = next_q.squeeze(-1) - alpha * next_log_prob
+            not_term = (~terminated).to(reward.dtype).squeeze(-1)
+            y = torch.addcmul(reward.squeeze(-1), not_term, next_v, value=self.gamma)
+
+        q = qnet.functional(online, belief, action).squeeze(-1)  # (N_nets, B)
+        if self.loss_function == "l2":
+            per_row = (q - y).square_().sum(0).mul_(0.5)
+        else:
+            per_row = F.smooth_l1_loss(q, y.expand_as(q), reduction="none").sum(0)
+        loss_qvalue = mean_valid(per_row)
+
+        # Actor (Eq. 25) at the belief; the critic weights are detached so that
+        # this term trains the actor only (and the backward skips weight grads).
+        new_action, log_prob = self._sample(x, noise_now)
+        q_pi = qnet.functional([p.detach() for p in online], belief, new_action).amin(0).squeeze(-1)
+        loss_actor = mean_valid(alpha * log_prob - q_pi)
+
+        mean_log_prob = mean_valid(log_prob.detach())
+        loss_alpha = -log_alpha * (mean_log_prob + self.target_entropy)
+        return loss_actor, loss_qvalue, loss_alpha, alpha, -mean_log_prob
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Losses on a batch of rows; see the class docstring for the keys."""
+        loss_actor, loss_qvalue, loss_alpha, alpha, entropy = self._losses(*self._read(tensordict))
+        return TensorDict(
+            {
+                "loss_actor": loss_actor,
+                "loss_qvalue": loss_qvalue,
+                "loss_alpha": loss_alpha,
+                "alpha": alpha,
+                "entropy": entropy,
+            },
+            batch_size=[],
+        )

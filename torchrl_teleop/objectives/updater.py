@@ -1,0 +1,163 @@
+"""BSACUpdater: one full BSAC gradient step (losses, backward, Adam, target update).
+
+Why a separate object: the update is the inner loop of training, and most
+of its time at batch 256 on a CPU is fixed per-call overhead, not FLOPs. The
+updater therefore
+
+- reads the input tensors once and runs :meth:`BSACLoss._losses` on plain
+  tensors (the critics are one batched ensemble, the target likewise);
+- backpropagates the three loss terms in ONE backward pass: each term only
+  reaches its own parameters (the actor term sees detached critic weights,
+  the target is computed without grad), so the sum gives every parameter
+  exactly its own loss's gradient, as with torchrl's SACLoss + one optimiser;
+- steps all parameters with one fused (or foreach) Adam;
+- soft-updates the target critic with ``torch._foreach_lerp_``;
+- returns detached tensors, never calling ``.item()`` (no host sync on GPUs).
+
+Semantics equal ``loss(td)`` + ``(loss_actor + loss_qvalue +
+loss_alpha).backward()`` + ``Adam.step()`` + ``SoftUpdate.step()``.
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+
+from torchrl_teleop.objectives.bsac import BSACLoss
+
+__all__ = ["BSACUpdater"]
+
+_ADAM_IMPLS = ("auto", "fused", "foreach", "for")
+
+
+def _positive(name: str, value) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
+        raise ValueError(f"{name} must be a float > 0, got {value!r}")
+    return float(value)
+
+
+class BSACUpdater:
+    """Runs full BSAC updates for a :class:`BSACLoss`.
+
+    Args:
+        loss (BSACLoss): the loss (any algorithm's keys).
+
+    Keyword Args:
+        lr (float): Adam learning rate of all parameters unless overridden.
+            Default 3e-4.
+        actor_lr, critic_lr, alpha_lr (float, optional): per-group overrides.
+        tau (float): target critic soft-update rate in (0, 1]:
+            target <- (1 - tau) * target + tau * online. Default 0.005.
+        adam (str): ``"auto"`` (fused where torch supports it, else foreach),
+            ``"fused"``, ``"foreach"`` or ``"for"``.
+
+    Attributes:
+        optimizer (torch.optim.Adam): one Adam with groups "actor", "critic"
+            and (unless ``fixed_alpha``) "alpha".
+
+    Example:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl.data import Bounded
+        >>> from torchrl_teleop.modules import make_actor, make_critic
+        >>> from torchrl_teleop.objectives import BSACLoss, BSACUpdater
+        >>> spec = Bounded(-torch.ones(3), torch.ones(3), (3,))
+        >>> loss = BSACLoss(make_actor("augmented", 56, spec), make_critic(37, 3))
+        >>> updater = BSACUpdater(loss, lr=3e-4, tau=0.005)
+        >>> n = 16
+        >>> td = TensorDict({
+        ...     "belief": torch.randn(n, 37), ("next", "belief"): torch.randn(n, 37),
+        ...     ("next", "decision_augmented"): torch.randn(n, 56),
+        ...     ("next", "decision_next_augmented"): torch.randn(n, 56),
+        ...     ("next", "applied_action"): spec.rand((n,)),
+        ...     ("next", "applied_valid"): torch.ones(n, 1, dtype=torch.bool),
+        ...     ("next", "reward"): torch.randn(n, 1),
+        ...     ("next", "done"): torch.zeros(n, 1, dtype=torch.bool),
+        ...     ("next", "terminated"): torch.zeros(n, 1, dtype=torch.bool)}, [n])
+        >>> metrics = updater.update(td)  # dict of detached 0-dim tensors
+        >>> sorted(metrics)
+        ['alpha', 'entropy', 'loss_actor', 'loss_alpha', 'loss_qvalue']
+        >>> floats = {k: v.item() for k, v in metrics.items()}  # sync only when logging
+    """
+
+    def __init__(
+        self,
+        loss: BSACLoss,
+        *,
+        lr: float = 3e-4,
+        actor_lr: float | None = None,
+        critic_lr: float | None = None,
+        alpha_lr: float | None = None,
+        tau: float = 0.005,
+        adam: str = "auto",
+    ) -> None:
+        if not isinstance(loss, BSACLoss):
+            raise ValueError(f"loss must be a BSACLoss, got {type(loss).__name__}")
+        if isinstance(tau, bool) or not isinstance(tau, (int, float)) or not 0.0 < tau <= 1.0:
+            raise ValueError(f"tau must be a float in (0, 1], got {tau!r}")
+        if adam not in _ADAM_IMPLS:
+            raise ValueError(f"adam must be one of {_ADAM_IMPLS}, got {adam!r}")
+        lr = _positive("lr", lr)
+        self.loss = loss
+        self.tau = float(tau)
+        groups = [
+            {"params": list(loss.actor_network.parameters()), "lr": _positive("actor_lr", actor_lr or lr), "name": "actor"},
+            {"params": list(loss.qvalue_network.parameters()), "lr": _positive("critic_lr", critic_lr or lr), "name": "critic"},
+        ]
+        if not loss.fixed_alpha:
+            groups.append({"params": [loss.log_alpha], "lr": _positive("alpha_lr", alpha_lr or lr), "name": "alpha"})
+        params = [p for g in groups for p in g["params"]]
+        if adam == "auto":
+            adam = "fused" if self._fused_ok(params) else "foreach"
+        kwargs = {"fused": True} if adam == "fused" else {"foreach": adam == "foreach"}
+        self.adam_impl = adam
+        self.optimizer = torch.optim.Adam(groups, **kwargs)
+        # The updater owns the target update: silence torchrl's "no target
+        # updater" warning the way SoftUpdate does.
+        loss._has_update_associated["qvalue_network"] = True
+
+    @staticmethod
+    def _fused_ok(params) -> bool:
+        try:
+            torch.optim.Adam([torch.nn.Parameter(torch.zeros(1, device=params[0].device))], fused=True)
+        except (RuntimeError, ValueError):
+            return False
+        return all(p.dtype in (torch.float16, torch.bfloat16, torch.float32, torch.float64) for p in params)
+
+    @torch.no_grad()
+    def soft_update(self) -> None:
+        """target <- target + tau * (online - target), for every critic tensor at once."""
+        online, target = self.loss._param_lists()
+        torch._foreach_lerp_(target, online, self.tau)
+
+    def update(self, tensordict: TensorDictBase, *, noise: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+        """One full update on a batch of rows.
+
+        Args:
+            tensordict: rows with the loss's keys (any batch shape; flattened).
+            noise: optional (2, N, A) standard-normal draws for the actor term's
+                and the next action's reparametrisation (tests); drawn if None.
+
+        Returns:
+            dict with detached 0-dim tensors ``loss_actor``, ``loss_qvalue``,
+            ``loss_alpha``, ``alpha`` (the value used in this step, before the
+            step changes it) and ``entropy`` (-mean log pi over valid rows).
+        """
+        loss = self.loss
+        loss_actor, loss_qvalue, loss_alpha, alpha, entropy = loss._losses(*loss._read(tensordict), noise=noise)
+        opt = self.optimizer
+        opt.zero_grad(set_to_none=True)
+        if loss_alpha.requires_grad:
+            total = loss_actor + loss_qvalue + loss_alpha
+        else:
+            total = loss_actor + loss_qvalue
+        total.backward()
+        opt.step()
+        self.soft_update()
+        return {
+            "loss_actor": loss_actor.detach(),
+            "loss_qvalue": loss_qvalue.detach(),
+            "loss_alpha": loss_alpha.detach(),
+            "alpha": alpha,
+            "entropy": entropy,
+        }
