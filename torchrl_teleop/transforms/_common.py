@@ -1,0 +1,178 @@
+"""Pieces shared by the delay transforms."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from tensordict import TensorDictBase, unravel_key
+from torchrl.data import Bounded, Categorical, Composite
+from torchrl.envs.transforms import Compose, Transform, TransformedEnv
+from torchrl.envs.transforms._base import FORWARD_NOT_IMPLEMENTED
+from torchrl.envs.transforms.utils import _get_reset
+
+from ._channel import COUNTER_NAMES
+
+INT64_MAX = torch.iinfo(torch.int64).max
+
+
+class _EnvStatefulTransform(Transform):
+    """A transform whose state lives in per-env buffers of the transform.
+
+    The queues of a delay link are ``(*batch, L, n)`` rings; keeping them in
+    the tensordict would copy them into every collected row and through every
+    ``step_mdp``. They live in the transform instead, which is safe because
+    every env of a batch steps together, a partial reset names the envs it
+    resets (the ``"_reset"`` mask), and a :class:`~torchrl.envs.ParallelEnv`
+    worker owns its own copy of the transform.
+
+    Such a transform only makes sense inside an env: :meth:`forward` (replay
+    buffers, modules) raises, and so does stepping before the first reset.
+    """
+
+    invertible = False
+
+    def __init__(self, *args, reset_key=None, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.reset_key = reset_key
+
+    @property
+    def reset_key(self):
+        reset_key = self.__dict__.get("_reset_key", None)
+        if reset_key is not None:
+            return reset_key
+        parent = self.parent
+        if parent is None:
+            raise RuntimeError(FORWARD_NOT_IMPLEMENTED.format(type(self).__name__))
+        reset_keys = parent.reset_keys
+        if len(reset_keys) > 1:
+            raise RuntimeError(
+                f"{type(self).__name__}: the env has several reset keys "
+                f"{reset_keys}; pass reset_key= to choose one."
+            )
+        self.__dict__["_reset_key"] = reset_keys[0]
+        return reset_keys[0]
+
+    @reset_key.setter
+    def reset_key(self, value):
+        if value is not None:
+            value = unravel_key(value)
+        self.__dict__["_reset_key"] = value
+
+    def _reset_mask(self, tensordict: TensorDictBase, batch_size) -> torch.Tensor | None:
+        """The envs to reset (batch-shaped bool), or None for all of them."""
+        reset = tensordict.get(self.reset_key, None) if tensordict is not None else None
+        if reset is None:
+            return None
+        reset = _get_reset(self.reset_key, tensordict)
+        if reset.shape != torch.Size(batch_size):
+            reset = reset.reshape(batch_size)
+        if bool(reset.all()):
+            return None
+        return reset
+
+    def _ensure_specs(self) -> None:
+        """Builds the env's specs once: the spec hooks of every transform of
+        the chain record what the state needs (dtypes, shapes, bounds, and
+        the history length that AugmentState asks of ActionDelay). A batched
+        env may reset its workers before anyone asked for the specs."""
+        container = self.container
+        if container is not None:
+            container.output_spec  # noqa: B018 (cached by torchrl)
+
+    def _not_ready(self):
+        return NotImplementedError(
+            FORWARD_NOT_IMPLEMENTED.format(type(self).__name__)
+            + " It keeps per-env state: use it in a TransformedEnv and reset the env"
+            " before stepping it."
+        )
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        raise self._not_ready()
+
+    def _make_state(self) -> None:
+        """Creates fresh (unallocated) per-env state."""
+        raise NotImplementedError
+
+    def clone(self):
+        # A clone must not share the live buffers of the original (the parent
+        # env that torchrl rebuilds for spec inspection holds clones).
+        out = super().clone()
+        out._make_state()
+        return out
+
+
+def counters_spec(batch_shape, device) -> Composite:
+    spec = Composite(shape=batch_shape, device=device)
+    for name in COUNTER_NAMES:
+        spec[name] = Bounded(
+            low=0,
+            high=INT64_MAX,
+            shape=(*batch_shape, 1),
+            dtype=torch.int64,
+            device=device,
+        )
+    return spec
+
+
+def int_spec(batch_shape, device) -> Bounded:
+    return Bounded(
+        low=0, high=INT64_MAX, shape=(*batch_shape, 1), dtype=torch.int64, device=device
+    )
+
+
+def bool_spec(batch_shape, device) -> Categorical:
+    return Categorical(2, dtype=torch.bool, shape=(*batch_shape, 1), device=device)
+
+
+def write_counters(td: TensorDictBase, key, counts: torch.Tensor) -> None:
+    """Writes a (*B, 3) counter tensor under ``key`` as three (*B, 1) leaves."""
+    counts = counts.clone()  # the live counters keep changing
+    for i, name in enumerate(COUNTER_NAMES):
+        td.set((key, name), counts[..., i : i + 1])
+
+
+def feature_size(shape, batch_dims: int) -> int:
+    return int(math.prod(shape[batch_dims:]))
+
+
+def flatten_transforms(transforms) -> list:
+    out = []
+    for t in transforms:
+        if isinstance(t, Compose):
+            out.extend(flatten_transforms(t.transforms))
+        else:
+            out.append(t)
+    return out
+
+
+def preceding_transforms(transform: Transform) -> list:
+    """The transforms that run before ``transform`` in its env, in order.
+
+    Walks the live containers (not :attr:`Transform.parent`, which holds
+    clones), through nested :class:`Compose` and wrapped
+    :class:`TransformedEnv` layers.
+    """
+    out = []
+    node = transform
+    ref = node.__dict__.get("_container")
+    while ref is not None:
+        container = ref()
+        if isinstance(container, Compose):
+            before = []
+            for t in container.transforms:
+                if t is node:
+                    break
+                before.append(t)
+            out = flatten_transforms(before) + out
+            node = container
+            ref = container.__dict__.get("_container")
+        elif isinstance(container, TransformedEnv):
+            base = container.base_env
+            while isinstance(base, TransformedEnv):
+                out = flatten_transforms([base.transform]) + out
+                base = base.base_env
+            break
+        else:
+            break
+    return out

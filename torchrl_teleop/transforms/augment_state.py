@@ -1,0 +1,332 @@
+"""The augmented (information) state x_t of a delayed control loop."""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase, unravel_key
+from torchrl.data import Composite, Unbounded
+
+from ._common import _EnvStatefulTransform, bool_spec, feature_size, preceding_transforms
+from ._jitter import check_int
+from .action_delay import ActionDelay
+from .observation_delay import ObservationDelay
+
+
+class AugmentState(_EnvStatefulTransform):
+    """Builds ``x_t = (o_t, a_{t-K}, ..., a_{t-1}, age feature)`` (Eq. 13).
+
+    ``o_t`` is the held delayed observation, ``a_{t-K}..a_{t-1}`` the policy's
+    last ``K`` actions (before ``t = 0`` the initial commands of the
+    :class:`ActionDelay` before it, zeros without one) and the age feature
+    ``min(z_t, A + 1) / (A + 1)`` with ``A = K - (d_a + xi_a)``: ``A`` is the
+    largest age for which the window still holds every command that can have
+    acted on the robot since the held state was measured, so the feature is
+    in ``[0, 1]`` and reads ``1`` exactly when the held state is too old for
+    the window (a long blackout); ``"augmented_age_clipped"`` flags those
+    steps. Without an :class:`ObservationDelay` before it the age is 0.
+
+    ``K`` (``history``) defaults to ``d_o + xi_o + d_a + xi_a`` from the
+    :class:`ObservationDelay` and :class:`ActionDelay` before it in the same
+    env (``K = d`` for constant delays, which makes ``x_t`` exact); a
+    ``history`` shorter than that raises a ValueError.
+
+    It also writes, in ``"next"`` of robot step t, the augmented states of the
+    decision ``j = t - applied_lag`` whose command the robot applied:
+    ``"decision_augmented"`` = ``x_j`` and ``"decision_next_augmented"`` =
+    ``x_{j+1}`` (``j = t`` without an ActionDelay). For rows of the initial
+    fill (``j < 0``) both hold ``x_0`` and such rows are flagged invalid by
+    ``("next", "applied_valid")``. To do so it keeps the last
+    ``max_lag + 2`` augmented states of every env.
+
+    It must come after the delay transforms in the chain: it takes the
+    policy's action in its own inverse, which runs before (the inverse of)
+    :class:`ActionDelay` swaps in the applied command.
+
+    Args:
+        history (int, optional): ``K``, the number of past actions in ``x_t``.
+
+    Keyword Args:
+        observation_keys (list of NestedKey, optional): the held observations
+            (defaults to the ObservationDelay's out_keys, else
+            ``["observation"]``), flattened and concatenated.
+        action_key (NestedKey, optional): the policy's action key (defaults to
+            the env's only action key).
+        age_key (NestedKey, optional): the age key (defaults to the
+            ObservationDelay's).
+        out_key, decision_key, decision_next_key, clipped_key (NestedKey,
+            optional): names of the written keys.
+        reset_key (NestedKey, optional): the env's reset key, if several.
+
+    Examples:
+        >>> import torch
+        >>> from torchrl.envs import GymEnv, TransformedEnv, Compose
+        >>> from torchrl_teleop.transforms import ObservationDelay, ActionDelay, AugmentState
+        >>> env = TransformedEnv(
+        ...     GymEnv("Pendulum-v1"),
+        ...     Compose(ObservationDelay(1), ActionDelay(1), AugmentState()),
+        ... )
+        >>> td = env.rollout(4)
+        >>> x = td["augmented"]  # 3 observed, a_{t-2}, a_{t-1}, age feature
+        >>> x.shape
+        torch.Size([4, 6])
+        >>> bool((x[2:, 3:5].squeeze(-1) == td["action"][:2].reshape(-1, 2)).all()) or x.shape
+        True
+        >>> # the applied command of step t was chosen from x_{t-1}:
+        >>> bool((td["next", "decision_augmented"][1:] == x[:-1]).all())
+        True
+    """
+
+    def __init__(
+        self,
+        history: int | None = None,
+        *,
+        observation_keys=None,
+        action_key=None,
+        age_key=None,
+        out_key="augmented",
+        decision_key="decision_augmented",
+        decision_next_key="decision_next_augmented",
+        clipped_key="augmented_age_clipped",
+        reset_key=None,
+    ):
+        if history is not None:
+            history = check_int("history", history)
+        super().__init__(reset_key=reset_key)
+        self._history_arg = history
+        if observation_keys is not None:
+            if isinstance(observation_keys, (str, tuple)):
+                observation_keys = [observation_keys]
+            observation_keys = [unravel_key(k) for k in observation_keys]
+        self._obs_keys_arg = observation_keys
+        self._action_key_arg = None if action_key is None else unravel_key(action_key)
+        self._age_key_arg = None if age_key is None else unravel_key(age_key)
+        self.out_key = unravel_key(out_key)
+        self.decision_key = unravel_key(decision_key)
+        self.decision_next_key = unravel_key(decision_next_key)
+        self.clipped_key = unravel_key(clipped_key)
+        self._resolved = False
+        self._make_state()
+
+    def _make_state(self) -> None:
+        self._hist = None
+        self._xring = None
+        self._batch_shape = None
+        self._got_action = False
+
+    # -------------------------------------------------------- configuration
+    def _resolve(self) -> None:
+        """Reads the delays of the transforms before this one."""
+        before = preceding_transforms(self)
+        od = next((t for t in reversed(before) if isinstance(t, ObservationDelay)), None)
+        ad = next((t for t in reversed(before) if isinstance(t, ActionDelay)), None)
+        self._od, self._ad = od, ad
+        down = od.max_age if od is not None else 0
+        up = ad.max_lag if ad is not None else 0
+        required = down + up
+        history = self._history_arg
+        if history is None:
+            history = required
+        elif history < required:
+            raise ValueError(
+                f"history={history} is too short for the delays before AugmentState: "
+                f"the window must cover d_o + xi_o + d_a + xi_a = {down} + {up} = "
+                f"{required} actions; pass history >= {required} (or None for {required})."
+            )
+        self.history = history
+        self.max_lag = up
+        self.age_cap = history - up
+        if self._obs_keys_arg is not None:
+            self.observation_keys = self._obs_keys_arg
+        elif od is not None:
+            self.observation_keys = list(od.out_keys)
+        else:
+            self.observation_keys = ["observation"]
+        self.age_key = self._age_key_arg or (od.age_key if od is not None else None)
+        if self._action_key_arg is not None:
+            self.action_key = self._action_key_arg
+        elif ad is not None:
+            self.action_key = ad.action_key
+        else:
+            keys = self.parent.action_keys
+            if len(keys) != 1:
+                raise ValueError(
+                    f"AugmentState: the env has several action keys {keys}; pass action_key=."
+                )
+            self.action_key = keys[0]
+        if ad is not None:
+            ad._initial_min = max(ad._initial_min, history)
+            self.lag_key = ad.lag_key
+            self.valid_key = ad.valid_key
+            # A constant uplink applies a_{t-d_a} (or c_{t-d_a}) at every step.
+            self._const_lag = ad.delay if ad.channel.fast else None
+            self._uplink_lossy = ad.loss_prob > 0
+        else:
+            self.lag_key = self.valid_key = None
+            self._const_lag = 0
+            self._uplink_lossy = False
+        self._resolved = True
+
+    # ------------------------------------------------------------- stepping
+    def _build(self, td: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
+        bd = len(self._batch_shape)
+        parts = [td.get(k).reshape(*self._batch_shape, -1).to(self._dtype) for k in self.observation_keys]
+        K = self.history
+        if K:
+            window = self._hist.narrow(bd, self._hp, K)
+            parts.append(window.reshape(*self._batch_shape, -1).to(self._dtype))
+        if self.age_key is not None:
+            age = td.get(self.age_key)
+            clipped = age > self.age_cap
+            scale = float(self.age_cap + 1)
+            parts.append(age.clamp_max(self.age_cap + 1).to(self._dtype) / scale)
+        else:
+            clipped = torch.zeros((*self._batch_shape, 1), dtype=torch.bool, device=self._device)
+            parts.append(torch.zeros((*self._batch_shape, 1), dtype=self._dtype, device=self._device))
+        return torch.cat(parts, -1), clipped
+
+    def _allocate(self, batch_shape, device) -> None:
+        B = torch.Size(batch_shape)
+        self._batch_shape = B
+        self._device = device
+        K = self.history
+        self._hist = torch.zeros(
+            (*B, 2 * K, *self._action_shape), dtype=self._action_dtype, device=device
+        )
+        self._hp = 0
+        R = self.max_lag + 2
+        self._xring = torch.zeros((*B, R, self._n_x), dtype=self._dtype, device=device)
+        self._xp = 0
+
+    def _reset(
+        self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
+    ) -> TensorDictBase:
+        if self._hist is None:
+            self._ensure_specs()
+        batch_size = tensordict_reset.batch_size
+        mask = self._reset_mask(tensordict, batch_size)
+        if self._hist is None or self._batch_shape != batch_size:
+            self._allocate(batch_size, tensordict_reset.device)
+            mask = None
+        bd = len(batch_size)
+        K = self.history
+        if K:
+            ad = self._ad
+            if ad is not None and ad.initial_commands is not None:
+                init = ad.initial_commands
+                init = init.narrow(bd, init.shape[bd] - K, K).to(self._action_dtype)
+            else:
+                init = torch.zeros_like(self._hist.narrow(bd, 0, K))
+            # Slot hp + i holds a_{t-K+i}; slots s and s + K mirror each
+            # other so that the window is always one contiguous slice.
+            rolled = torch.roll(init, shifts=self._hp, dims=bd)
+            new = torch.cat([rolled, rolled], bd)
+            if mask is None:
+                self._hist.copy_(new)
+            else:
+                m = mask.view(*mask.shape, *([1] * (new.ndim - bd)))
+                self._hist.copy_(torch.where(m, new, self._hist))
+        x0, clipped = self._build(tensordict_reset)
+        # Every slot of the ring holds x_0, which is what the decisions
+        # "before the episode" (the initial fill) read.
+        x0r = x0.unsqueeze(bd).expand_as(self._xring)
+        if mask is None:
+            self._xring.copy_(x0r)
+        else:
+            m = mask.view(*mask.shape, 1, 1)
+            self._xring.copy_(torch.where(m, x0r, self._xring))
+        self._got_action = False
+        tensordict_reset.set(self.out_key, x0)
+        tensordict_reset.set(self.clipped_key, clipped)
+        tensordict_reset.set(self.decision_key, x0.clone())
+        tensordict_reset.set(self.decision_next_key, x0.clone())
+        return tensordict_reset
+
+    def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
+        if self._hist is None:
+            raise self._not_ready()
+        K = self.history
+        if K:
+            # The policy's own a_t: inverses run last-first, so no ActionDelay
+            # before this transform has swapped it yet.
+            a = tensordict.get(self.action_key)
+            bd = len(self._batch_shape)
+            hp = self._hp
+            self._hist.select(bd, hp).copy_(a)
+            self._hist.select(bd, hp + K).copy_(a)
+            self._hp = (hp + 1) % K
+        self._got_action = True
+        return tensordict
+
+    def _step(
+        self, tensordict: TensorDictBase, next_tensordict: TensorDictBase
+    ) -> TensorDictBase:
+        if not self._got_action:
+            raise self._not_ready()
+        self._got_action = False
+        x, clipped = self._build(next_tensordict)
+        bd = len(self._batch_shape)
+        R = self._xring.shape[bd]
+        xp = self._xp = (self._xp + 1) % R
+        self._xring.select(bd, xp).copy_(x)
+        # x_{t+1} sits at xp, so x_j = x_{t - lag} at xp - 1 - lag.
+        if self._const_lag is not None:
+            lag = self._const_lag
+            x_j = self._xring.select(bd, (xp - 1 - lag) % R).clone()
+            x_j1 = self._xring.select(bd, (xp - lag) % R).clone()
+        else:
+            lag = next_tensordict.get(self.lag_key)
+            if self._uplink_lossy:
+                # A command held longer than the ring reaches (lost packets)
+                # has no decision state to pair with: not a training tuple.
+                valid = next_tensordict.get(self.valid_key) & (lag <= self.max_lag)
+                next_tensordict.set(self.valid_key, valid)
+                lag = lag.clamp_max(self.max_lag)
+            lag = lag.view(*self._batch_shape, 1, 1)
+            idx = (xp - 1 - lag).remainder(R)
+            x_j = torch.take_along_dim(self._xring, idx, dim=bd).squeeze(bd)
+            x_j1 = torch.take_along_dim(self._xring, (idx + 1).remainder(R), dim=bd).squeeze(bd)
+        next_tensordict.set(self.out_key, x)
+        next_tensordict.set(self.clipped_key, clipped)
+        next_tensordict.set(self.decision_key, x_j)
+        next_tensordict.set(self.decision_next_key, x_j1)
+        return next_tensordict
+
+    # ---------------------------------------------------------------- specs
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        if not self._resolved:
+            self._resolve()
+        parent = self.parent
+        batch_shape = parent.batch_size
+        bd = len(batch_shape)
+        device = observation_spec.device
+        n = 0
+        dtype = None
+        for key in self.observation_keys:
+            try:
+                spec = observation_spec[key]
+            except KeyError:
+                raise KeyError(
+                    f"AugmentState observation key {key!r} is not an observation of the "
+                    f"env ({list(observation_spec.keys(True, True))}); pass observation_keys=."
+                ) from None
+            n += feature_size(spec.shape, bd)
+            dtype = spec.dtype if dtype is None else torch.promote_types(dtype, spec.dtype)
+        aspec = parent.full_action_spec[self.action_key]
+        self._action_shape = aspec.shape[bd:]
+        self._action_dtype = aspec.dtype
+        n_act = feature_size(aspec.shape, bd)
+        dtype = torch.promote_types(dtype, aspec.dtype)
+        if not dtype.is_floating_point:
+            dtype = torch.get_default_dtype()
+        self._dtype = dtype
+        self._n_x = n + self.history * n_act + 1
+        for key in (self.out_key, self.decision_key, self.decision_next_key):
+            observation_spec[key] = Unbounded(
+                shape=(*batch_shape, self._n_x), dtype=dtype, device=device
+            )
+        observation_spec[self.clipped_key] = bool_spec(batch_shape, device)
+        return observation_spec
+
+    def __repr__(self) -> str:
+        history = self.history if self._resolved else self._history_arg
+        return f"{type(self).__name__}(history={history})"
