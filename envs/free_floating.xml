@@ -24,6 +24,8 @@
     </body>
     <body name="target" mocap="true" pos="-0.25 -0.75 1">
       <geom name="target" type="sphere" size="0.01" rgba="0.1 0.8 0.2 1"/>
+      <!-- drawn only: the capture zone (0.05 m success threshold) -->
+      <geom name="capture_zone" type="sphere" size="0.05" rgba="0.1 0.8 0.2 0.25" group="1"/>
       <site name="target" size="0.005"/>
     </body>
   </worldbody>

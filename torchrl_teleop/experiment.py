@@ -1,0 +1,249 @@
+"""What every recipe shares: the delay configuration, the env factory of each
+algorithm, policy files, atomic writes and batched deterministic evaluation.
+
+The recipes (``recipes/*.py``) wire these together; nothing here imports a recipe.
+
+Example:
+    >>> from torchrl_teleop.experiment import DelayConfig, make_env, evaluate
+    >>> from torchrl_teleop.modules import make_actor
+    >>> env = make_env("bsac", DelayConfig(delay=6), num_envs=4, seed=0)
+    >>> actor = make_actor("augmented", env.observation_spec["augmented"].shape[-1], env.action_spec, hidden=(32, 32))
+    >>> result = evaluate(actor, DelayConfig(delay=6), "bsac", episodes=4, seed=0, max_steps=20)
+    >>> sorted(result)[:3]
+    ['episodes', 'seed', 'steps_mean']
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from tensordict import TensorDict
+from torchrl.envs import Compose, TransformedEnv
+from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
+
+from torchrl_teleop.envs import FreeFloatingEnv
+
+#: The algorithms of the comparison, trained by the same loss with other keys.
+ALGORITHMS = ("bsac", "sacas", "mapping", "sac")
+#: The key each algorithm's policy reads at deployment.
+POLICY_KEY = {"bsac": "augmented", "sacas": "augmented", "mapping": "observation", "sac": "observation"}
+INITIAL_COMMANDS = ("zeros", "random")
+
+
+def check_algorithm(algorithm: str) -> str:
+    if algorithm not in ALGORITHMS:
+        raise ValueError(f"algorithm={algorithm!r} is not supported; allowed values: {list(ALGORITHMS)}")
+    return algorithm
+
+
+@dataclass
+class DelayConfig:
+    """A teleoperation link: round-trip delay ``delay`` = d_o + d_a, split as
+    ``obs_delay`` (d_o, default delay // 2 ... the paper's even split, the extra step on
+    the uplink when d is odd), plus random extra delays uniform in 0..``obs_jitter`` on
+    the downlink and 0..``action_jitter`` on the uplink, and the initial command
+    (``"zeros"`` or ``"random"``)."""
+
+    delay: int = 6
+    obs_delay: int | None = None
+    obs_jitter: int = 0
+    action_jitter: int = 0
+    initial: str = "zeros"
+
+    def __post_init__(self):
+        for name in ("delay", "obs_jitter", "action_jitter"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise ValueError(f"{name}={v!r} must be an integer >= 0 (control steps)")
+        if self.obs_delay is None:
+            self.obs_delay = self.delay // 2
+        if isinstance(self.obs_delay, bool) or not isinstance(self.obs_delay, int) or not 0 <= self.obs_delay <= self.delay:
+            raise ValueError(f"obs_delay={self.obs_delay!r} must be an integer in [0, delay={self.delay}]")
+        if self.initial not in INITIAL_COMMANDS:
+            raise ValueError(f"initial={self.initial!r} is not supported; allowed values: {list(INITIAL_COMMANDS)}")
+
+    @property
+    def action_delay(self) -> int:
+        return self.delay - self.obs_delay
+
+    def describe(self) -> str:
+        kind = "random" if (self.obs_jitter or self.action_jitter) else "constant"
+        return f"{kind} delay {self.delay} (d_o={self.obs_delay}, d_a={self.action_delay}, xi_o={self.obs_jitter}, xi_a={self.action_jitter})"
+
+
+def delay_transforms(algorithm: str, delay: DelayConfig) -> list:
+    """The delay transforms of ``algorithm``: none for delay-free SAC, the two channels
+    for Mapping, the two channels and the augmented state for BSAC and SACAS."""
+    from torchrl_teleop.transforms import ActionDelay, AugmentState, ObservationDelay
+
+    check_algorithm(algorithm)
+    if algorithm == "sac":
+        return []
+    ts = [
+        ObservationDelay(delay.obs_delay, jitter=delay.obs_jitter),
+        ActionDelay(delay.action_delay, jitter=delay.action_jitter, initial=delay.initial),
+    ]
+    if POLICY_KEY[algorithm] == "augmented":
+        ts.append(AugmentState())
+    return ts
+
+
+def make_env(
+    algorithm: str,
+    delay: DelayConfig,
+    num_envs: int | None = None,
+    seed: int | None = None,
+    env_kwargs: dict | None = None,
+    transforms_before: tuple = (),
+    transforms_after: tuple = (),
+    device="cpu",
+) -> TransformedEnv:
+    """FreeFloatingEnv under ``delay`` with the transforms ``algorithm`` needs.
+
+    ``transforms_before`` act between the robot and the link (e.g. joint faults,
+    observation noise), ``transforms_after`` on the agent's side.
+    """
+    base = FreeFloatingEnv(num_envs=num_envs, seed=seed, device=device, **(env_kwargs or {}))
+    ts = [*transforms_before, *delay_transforms(algorithm, delay), *transforms_after]
+    env = TransformedEnv(base, Compose(*ts))
+    if seed is not None:
+        env.set_seed(seed)
+    return env
+
+
+# ---------------------------------------------------------------- files
+def atomic_write_bytes(path, data: bytes) -> None:
+    """Write ``data`` to ``path`` so that a reader never sees a half-written file."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def atomic_torch_save(obj, path) -> None:
+    import io
+
+    buf = io.BytesIO()
+    torch.save(obj, buf)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def atomic_write_json(obj, path) -> None:
+    atomic_write_bytes(path, (json.dumps(obj, indent=2, sort_keys=True) + "\n").encode())
+
+
+def save_policy(path, actor, *, algorithm: str, delay: DelayConfig, hidden, in_dim: int, extra: dict | None = None) -> None:
+    """A small self-describing policy file: the actor's weights, the algorithm, the
+    delay configuration it was trained under and how to rebuild the network."""
+    meta = {"algorithm": algorithm, "delay": asdict(delay), "hidden": list(hidden), "in_dim": in_dim, **(extra or {})}
+    atomic_torch_save({"format": "torchrl-teleop-policy/1", "meta": meta, "state_dict": actor.state_dict()}, path)
+
+
+def load_policy(path, action_spec=None):
+    """Returns ``(actor, meta)`` from a file written by :func:`save_policy`."""
+    from torchrl_teleop.modules import make_actor
+
+    blob = torch.load(path, map_location="cpu", weights_only=False)
+    if not isinstance(blob, dict) or blob.get("format") != "torchrl-teleop-policy/1":
+        raise ValueError(f"{path} is not a torchrl-teleop policy file (format torchrl-teleop-policy/1)")
+    meta = blob["meta"]
+    if action_spec is None:
+        action_spec = FreeFloatingEnv().action_spec
+    actor = make_actor(POLICY_KEY[meta["algorithm"]], meta["in_dim"], action_spec, hidden=tuple(meta["hidden"]))
+    actor.load_state_dict(blob["state_dict"])
+    return actor, meta
+
+
+# ---------------------------------------------------------------- evaluation
+@torch.no_grad()
+def run_episodes(policy, env, max_steps: int = 250, deterministic: bool = True) -> dict:
+    """Run one episode in every env of the batch; per env: success, steps, return.
+
+    An episode ends at its first ``done``; robots that finished keep stepping (their
+    later steps are ignored) so that the batch stays in lock-step.
+    """
+    n = max(1, env.batch_size.numel())
+    td = env.reset()
+    finished = torch.zeros(n, dtype=torch.bool)
+    success = torch.zeros(n, dtype=torch.bool)
+    collided = torch.zeros(n, dtype=torch.bool)
+    steps = torch.full((n,), max_steps, dtype=torch.long)
+    returns = torch.zeros(n)
+    mode = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
+    with set_exploration_type(mode):
+        for t in range(max_steps):
+            td = policy(td)
+            td = env.step(td)
+            nxt = td["next"]
+            active = ~finished
+            returns += nxt["reward"].reshape(n) * active
+            if "collision" in nxt.keys():
+                collided |= nxt["collision"].reshape(n) & active
+            done = nxt["done"].reshape(n)
+            new = done & active
+            if "success" in nxt.keys():
+                success |= nxt["success"].reshape(n) & new
+            steps[new] = t + 1
+            finished |= done
+            if finished.all():
+                break
+            td = step_mdp(td)
+    return {"success": success, "steps": steps, "returns": returns, "collision": collided}
+
+
+def summarize(res: dict, seed=None) -> dict:
+    steps = res["steps"].double()
+    n = steps.numel()
+    sr = res["success"].double().mean().item()
+    return {
+        "episodes": n,
+        "seed": seed,
+        "success_rate": sr,
+        "success_rate_stderr": math.sqrt(max(sr * (1 - sr), 0.0) / max(n, 1)),
+        "steps_mean": steps.mean().item(),
+        "steps_std": steps.std(unbiased=False).item() if n > 1 else 0.0,
+        "return_mean": res["returns"].double().mean().item(),
+        "collision_rate": res["collision"].double().mean().item(),
+    }
+
+
+def evaluate(
+    policy,
+    delay: DelayConfig,
+    algorithm: str,
+    episodes: int = 100,
+    seed: int = 0,
+    env_kwargs: dict | None = None,
+    transforms_before: tuple = (),
+    transforms_after: tuple = (),
+    max_steps: int = 250,
+    deterministic: bool = True,
+) -> dict:
+    """Success rate and steps (mean, std) of ``policy`` over ``episodes`` seeded
+    episodes, simulated as one batch of robots."""
+    if not (isinstance(episodes, int) and episodes >= 1):
+        raise ValueError(f"episodes={episodes!r} must be an integer >= 1")
+    env = make_env(algorithm, delay, num_envs=episodes, seed=seed, env_kwargs=env_kwargs,
+                   transforms_before=transforms_before, transforms_after=transforms_after)
+    try:
+        torch.manual_seed(seed)
+        res = run_episodes(policy, env, max_steps=max_steps, deterministic=deterministic)
+    finally:
+        env.close()
+    return summarize(res, seed)
