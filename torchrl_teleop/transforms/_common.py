@@ -125,11 +125,11 @@ def bool_spec(batch_shape, device) -> Categorical:
     return Categorical(2, dtype=torch.bool, shape=(*batch_shape, 1), device=device)
 
 
-def write_counters(td: TensorDictBase, key, counts: torch.Tensor) -> None:
-    """Writes a (*B, 3) counter tensor under ``key`` as three (*B, 1) leaves."""
-    counts = counts.clone()  # the live counters keep changing
-    for i, name in enumerate(COUNTER_NAMES):
-        td.set((key, name), counts[..., i : i + 1])
+def write_counters(td: TensorDictBase, key, counters) -> None:
+    """Writes the ``(received, late, lost)`` tensors of a channel under
+    ``key``; they are fresh tensors (see DelayChannel.counters)."""
+    for name, value in zip(COUNTER_NAMES, counters):
+        td.set((key, name), value)
 
 
 def feature_size(shape, batch_dims: int) -> int:

@@ -122,7 +122,7 @@ class ActionDelay(_EnvStatefulTransform):
         self._make_state()
 
     def _make_state(self) -> None:
-        self.channel = DelayChannel(self.delay, self.jitter, self.loss_prob)
+        self.channel = DelayChannel(self.delay, self.jitter, self.loss_prob, has_virtual=True)
         self._pending = None
         self.initial_commands = None
 
@@ -194,38 +194,33 @@ class ActionDelay(_EnvStatefulTransform):
         H = self.num_initial
         d = self.delay
         bd = len(batch_size)
+        mcol = None if mask is None else mask.unsqueeze(-1)
         # Before any real command the robot holds c_{-d-1}; the commands
         # c_{-d}..c_{-1} are in flight and arrive at j + d (0..d-1), in the
         # slots that the issue steps j would use (slot pos + 1 + j).
-        ch.reset(mask, held={"a": initial.select(bd, H - d - 1)}, held_time=-d - 1)
-        ring = ch.ring["a"]
+        ch.reset(mcol, held={"a": initial.select(bd, H - d - 1)}, held_time=-d - 1)
+        slots = ch.slots["a"]
         for j in range(-d, 0):
             slot = (ch.pos + 1 + j) % ch.length
             value = initial.select(bd, H + j)
             if mask is None:
-                ring.select(bd, slot).copy_(value)
-                ch.send_time[..., slot] = j
-                ch.arrival[..., slot] = j + d
+                slots[slot].copy_(value)
             else:
-                dst = ring.select(bd, slot)
-                dst.copy_(torch.where(ch._feat(mask, value), value, dst))
-                ch.send_time[..., slot] = torch.where(
-                    mask, torch.full_like(ch.send_time[..., slot], j), ch.send_time[..., slot]
-                )
-                ch.arrival[..., slot] = torch.where(
-                    mask, torch.full_like(ch.arrival[..., slot], j + d), ch.arrival[..., slot]
+                slots[slot].copy_(torch.where(ch._feat(mcol, value), value, slots[slot]))
+            if not ch.fast:
+                ch.send_time[slot] = torch.where(mcol, j, ch.send_time[slot]) if mask is not None else j
+                ch.arrival[slot] = (
+                    torch.where(mcol, j + d, ch.arrival[slot]) if mask is not None else j + d
                 )
         self._pending = None
+        col = (*batch_size, 1)
         # Nothing has been applied in the new episode yet.
         tensordict_reset.set(self.applied_action_key, torch.zeros_like(like))
-        tensordict_reset.set(
-            self.lag_key, torch.zeros((*batch_size, 1), dtype=torch.int64, device=like.device)
-        )
-        tensordict_reset.set(
-            self.valid_key, torch.zeros((*batch_size, 1), dtype=torch.bool, device=like.device)
-        )
+        tensordict_reset.set(self.lag_key, torch.zeros(col, dtype=torch.int64, device=like.device))
+        tensordict_reset.set(self.valid_key, torch.zeros(col, dtype=torch.bool, device=like.device))
         if self.counters_key is not None:
-            write_counters(tensordict_reset, self.counters_key, ch.counts)
+            z = torch.zeros(col, dtype=torch.int64, device=like.device)
+            write_counters(tensordict_reset, self.counters_key, (z, z.clone(), z.clone()))
         return tensordict_reset
 
     def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -236,8 +231,14 @@ class ActionDelay(_EnvStatefulTransform):
         ch.send({"a": tensordict.get(key)})
         ch.deliver()
         applied = ch.held["a"]
-        lag = ch.age()
-        self._pending = (applied, lag, ch.held_time >= 0)
+        if ch.fast:
+            # u_t = a_{t-d} (or the initial c_{t-d}): the lag is always d.
+            lag = torch.full_like(ch.clock, self.delay)
+            valid = ch.clock >= self.delay
+        else:
+            lag = ch.age()
+            valid = ch.held_time >= 0
+        self._pending = (applied, lag, valid)
         # ``tensordict`` is the shallow copy made by ``inv``: the row the
         # collector stores keeps the policy's action.
         tensordict.set(key, applied)
@@ -253,26 +254,29 @@ class ActionDelay(_EnvStatefulTransform):
         self._pending = None
         ch = self.channel
         next_tensordict.set(self.applied_action_key, applied.clone())
-        next_tensordict.set(self.lag_key, lag.unsqueeze(-1))
-        next_tensordict.set(self.valid_key, valid.unsqueeze(-1))
+        next_tensordict.set(self.lag_key, lag)
+        next_tensordict.set(self.valid_key, valid)
         if self.counters_key is not None:
-            write_counters(next_tensordict, self.counters_key, ch.counts)
+            write_counters(next_tensordict, self.counters_key, ch.counters())
         ch.tick()
         return next_tensordict
 
     def packet_counts(self) -> dict[str, torch.Tensor]:
         """Per-env counts since the last reset, as ``{name: (*B,) int64}``
-        (``packets_in_flight``: real commands sent but not yet delivered)."""
+        (``packets_in_flight``: commands sent but not yet received, late or
+        lost; the initial commands are not counted)."""
         ch = self.channel
         if not ch.allocated:
             raise self._not_ready()
-        counts = ch.counts.clone()
-        in_flight = ((ch.arrival != torch.iinfo(torch.int64).max) & (ch.send_time >= 0)).sum(-1)
+        # Between steps the clock has moved on to the next step t, whose
+        # command is not sent yet: a_0..a_{t-1} are sent.
+        received, late, lost = ch.counters(delivered_clock=ch.clock - 1)
+        sent = ch.clock
         return {
-            "packets_received": counts[..., 0],
-            "packets_late": counts[..., 1],
-            "packets_lost": counts[..., 2],
-            "packets_in_flight": in_flight,
+            "packets_received": received.squeeze(-1).clone(),
+            "packets_late": late.squeeze(-1).clone(),
+            "packets_lost": lost.squeeze(-1).clone(),
+            "packets_in_flight": (sent - received - late - lost).squeeze(-1),
         }
 
     # ---------------------------------------------------------------- specs

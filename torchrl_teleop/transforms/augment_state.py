@@ -167,22 +167,28 @@ class AugmentState(_EnvStatefulTransform):
         self._resolved = True
 
     # ------------------------------------------------------------- stepping
-    def _build(self, td: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
-        bd = len(self._batch_shape)
-        parts = [td.get(k).reshape(*self._batch_shape, -1).to(self._dtype) for k in self.observation_keys]
+    def _build(self, td: TensorDictBase, out: torch.Tensor | None = None):
+        """x from the held observations and age in ``td`` and the current
+        action window, written into ``out`` if given; also the clip flag."""
+        B = self._batch_shape
+        dtype = self._dtype
+        parts = [td.get(k).reshape(*B, -1).to(dtype) for k in self.observation_keys]
         K = self.history
         if K:
-            window = self._hist.narrow(bd, self._hp, K)
-            parts.append(window.reshape(*self._batch_shape, -1).to(self._dtype))
+            window = self._hist.narrow(len(B), self._hp, K)
+            parts.append(window.reshape(*B, -1).to(dtype))
         if self.age_key is not None:
             age = td.get(self.age_key)
             clipped = age > self.age_cap
-            scale = float(self.age_cap + 1)
-            parts.append(age.clamp_max(self.age_cap + 1).to(self._dtype) / scale)
+            # A lookup table of the features of ages 0..A+1 (clipped beyond).
+            parts.append(self._age_table[age.clamp_max(self.age_cap + 1)])
         else:
-            clipped = torch.zeros((*self._batch_shape, 1), dtype=torch.bool, device=self._device)
-            parts.append(torch.zeros((*self._batch_shape, 1), dtype=self._dtype, device=self._device))
-        return torch.cat(parts, -1), clipped
+            clipped = torch.zeros((*B, 1), dtype=torch.bool, device=self._device)
+            parts.append(torch.zeros((*B, 1), dtype=dtype, device=self._device))
+        if out is None:
+            return torch.cat(parts, -1), clipped
+        torch.cat(parts, -1, out=out)
+        return out, clipped
 
     def _allocate(self, batch_shape, device) -> None:
         B = torch.Size(batch_shape)
@@ -194,14 +200,22 @@ class AugmentState(_EnvStatefulTransform):
         )
         self._hp = 0
         R = self.max_lag + 2
-        self._xring = torch.zeros((*B, R, self._n_x), dtype=self._dtype, device=device)
+        # (R, *B, n_x): a slot is contiguous, so x is built in place.
+        self._xring = torch.zeros((R, *B, self._n_x), dtype=self._dtype, device=device)
+        self._xslots = list(self._xring.unbind(0))
         self._xp = 0
+        A = self.age_cap
+        self._age_table = (
+            torch.arange(A + 2, dtype=self._dtype, device=device).div_(A + 1)
+        )
 
     def _reset(
         self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
     ) -> TensorDictBase:
         if self._hist is None:
             self._ensure_specs()
+        if not self._resolved:
+            self._resolve()
         batch_size = tensordict_reset.batch_size
         mask = self._reset_mask(tensordict, batch_size)
         if self._hist is None or self._batch_shape != batch_size:
@@ -228,12 +242,11 @@ class AugmentState(_EnvStatefulTransform):
         x0, clipped = self._build(tensordict_reset)
         # Every slot of the ring holds x_0, which is what the decisions
         # "before the episode" (the initial fill) read.
-        x0r = x0.unsqueeze(bd).expand_as(self._xring)
         if mask is None:
-            self._xring.copy_(x0r)
+            self._xring.copy_(x0.expand_as(self._xring))
         else:
-            m = mask.view(*mask.shape, 1, 1)
-            self._xring.copy_(torch.where(m, x0r, self._xring))
+            m = mask.unsqueeze(-1)
+            self._xring.copy_(torch.where(m, x0, self._xring))
         self._got_action = False
         tensordict_reset.set(self.out_key, x0)
         tensordict_reset.set(self.clipped_key, clipped)
@@ -263,16 +276,14 @@ class AugmentState(_EnvStatefulTransform):
         if not self._got_action:
             raise self._not_ready()
         self._got_action = False
-        x, clipped = self._build(next_tensordict)
-        bd = len(self._batch_shape)
-        R = self._xring.shape[bd]
+        R = len(self._xslots)
         xp = self._xp = (self._xp + 1) % R
-        self._xring.select(bd, xp).copy_(x)
+        slot, clipped = self._build(next_tensordict, out=self._xslots[xp])
         # x_{t+1} sits at xp, so x_j = x_{t - lag} at xp - 1 - lag.
         if self._const_lag is not None:
             lag = self._const_lag
-            x_j = self._xring.select(bd, (xp - 1 - lag) % R).clone()
-            x_j1 = self._xring.select(bd, (xp - lag) % R).clone()
+            x_j = self._xslots[(xp - 1 - lag) % R].clone()
+            x_j1 = self._xslots[(xp - lag) % R].clone()
         else:
             lag = next_tensordict.get(self.lag_key)
             if self._uplink_lossy:
@@ -281,11 +292,10 @@ class AugmentState(_EnvStatefulTransform):
                 valid = next_tensordict.get(self.valid_key) & (lag <= self.max_lag)
                 next_tensordict.set(self.valid_key, valid)
                 lag = lag.clamp_max(self.max_lag)
-            lag = lag.view(*self._batch_shape, 1, 1)
-            idx = (xp - 1 - lag).remainder(R)
-            x_j = torch.take_along_dim(self._xring, idx, dim=bd).squeeze(bd)
-            x_j1 = torch.take_along_dim(self._xring, (idx + 1).remainder(R), dim=bd).squeeze(bd)
-        next_tensordict.set(self.out_key, x)
+            idx = (xp - 1 - lag).remainder_(R).unsqueeze(0)
+            x_j = torch.take_along_dim(self._xring, idx, dim=0)[0]
+            x_j1 = torch.take_along_dim(self._xring, idx.add_(1).remainder_(R), dim=0)[0]
+        next_tensordict.set(self.out_key, slot.clone())
         next_tensordict.set(self.clipped_key, clipped)
         next_tensordict.set(self.decision_key, x_j)
         next_tensordict.set(self.decision_next_key, x_j1)

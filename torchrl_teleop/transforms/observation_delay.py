@@ -156,11 +156,12 @@ class ObservationDelay(_EnvStatefulTransform):
     def _write(self, td: TensorDictBase, received: torch.Tensor) -> None:
         ch = self.channel
         for in_key, out_key in zip(self.in_keys, self.out_keys):
+            # A copy: policies and later transforms may write into it.
             td.set(out_key, ch.held[in_key].clone())
-        td.set(self.age_key, ch.age().unsqueeze(-1))
-        td.set(self.received_key, received.unsqueeze(-1))
+        td.set(self.age_key, ch.age())
+        td.set(self.received_key, received)
         if self.counters_key is not None:
-            write_counters(td, self.counters_key, ch.counts)
+            write_counters(td, self.counters_key, ch.counters())
 
     def _reset(
         self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
@@ -173,6 +174,8 @@ class ObservationDelay(_EnvStatefulTransform):
             self._ensure_specs()
             ch.allocate(batch_size, payload, tensordict_reset.device)
             mask = None
+        if mask is not None:
+            mask = mask.unsqueeze(-1)
         ch.reset(mask)
         # s_0 is sent at t = 0 into the current slot: the envs being reset
         # have an empty queue, the others keep theirs untouched.
@@ -206,13 +209,13 @@ class ObservationDelay(_EnvStatefulTransform):
         ch = self.channel
         if not ch.allocated:
             raise self._not_ready()
-        counts = ch.counts.clone()
-        in_flight = ((ch.arrival != torch.iinfo(torch.int64).max) & (ch.send_time >= 0)).sum(-1)
+        received, late, lost = ch.counters()
+        in_flight = ch.in_flight(ch.clock + 1)
         return {
-            "packets_received": counts[..., 0],
-            "packets_late": counts[..., 1],
-            "packets_lost": counts[..., 2],
-            "packets_in_flight": in_flight,
+            "packets_received": received.squeeze(-1).clone(),
+            "packets_late": late.squeeze(-1).clone(),
+            "packets_lost": lost.squeeze(-1).clone(),
+            "packets_in_flight": in_flight.squeeze(-1),
         }
 
     # ---------------------------------------------------------------- specs
