@@ -269,6 +269,7 @@ def train(cfg: Config, resume: bool) -> dict:
             env, actor, frames_per_batch=cfg.frames_per_batch,
             total_frames=-(-remaining // cfg.frames_per_batch) * cfg.frames_per_batch,
             init_random_frames=random_left, env_device="cpu", policy_device=device, storing_device=device,
+            auto_register_policy_transforms=False,
         )
 
     def checkpoint():
@@ -293,8 +294,9 @@ def train(cfg: Config, resume: bool) -> dict:
     next_ckpt = (frames // cfg.checkpoint_every + 1) * cfg.checkpoint_every
     metrics = {}
     t_start = time.time() - elapsed
-    bar = tqdm(total=cfg.total_frames, initial=frames, unit="frame", dynamic_ncols=True, disable=None,
-               desc=f"{cfg.algorithm} {delay.describe()}", file=sys.stdout, mininterval=2.0)
+    tty = sys.stdout.isatty()
+    bar = tqdm(total=cfg.total_frames, initial=frames, unit="frame", dynamic_ncols=tty, ncols=None if tty else 140,
+               desc=f"{cfg.algorithm} {delay.describe()}", file=sys.stdout, mininterval=2.0 if tty else 60.0)
     win_t, win_frames, win_updates = time.time(), 0, 0
     last = {}
     for batch in collector or ():
