@@ -446,18 +446,31 @@ class BSACLoss(LossModule):
     def _read(self, td: TensorDictBase) -> tuple:
         """The input tensors, flattened to (N, d) rows; read once per update."""
         k = self.tensor_keys
-        get = td.get
+        names = ("actor_input", "next_actor_input", "belief", "next_belief", "action", "reward", "terminated")
+        out = []
+        for name in names:
+            value = td.get(getattr(k, name), None)
+            if value is None:
+                raise KeyError(
+                    f"BSACLoss reads {name}={getattr(k, name)!r}, which the tensordict lacks; "
+                    "see docs/keys.md, bsac_keys() and set_keys()"
+                )
+            out.append(value)
+        x, next_x, belief, next_belief, action, reward, terminated = out
         valid = None
         if k.valid is not None:
-            valid = get(k.valid).reshape(-1)
+            valid = td.get(k.valid, None)
+            if valid is None:
+                raise KeyError(f"BSACLoss reads valid={k.valid!r}, which the tensordict lacks (set_keys(valid=None) for none)")
+            valid = valid.reshape(-1)
         return (
-            get(k.actor_input).flatten(0, -2),
-            get(k.next_actor_input).flatten(0, -2),
-            get(k.belief).flatten(0, -2),
-            get(k.next_belief).flatten(0, -2),
-            get(k.action).flatten(0, -2),
-            get(k.reward).reshape(-1, 1),
-            get(k.terminated).reshape(-1, 1),
+            x.flatten(0, -2),
+            next_x.flatten(0, -2),
+            belief.flatten(0, -2),
+            next_belief.flatten(0, -2),
+            action.flatten(0, -2),
+            reward.reshape(-1, 1),
+            terminated.reshape(-1, 1),
             valid,
         )
 
@@ -474,6 +487,10 @@ class BSACLoss(LossModule):
         online, target = self._param_lists()
         if noise is None and self._policy_net is not None:
             noise = torch.randn(2, x.shape[0], action.shape[-1], device=x.device, dtype=x.dtype)
+        elif noise is not None and noise.shape != (2, x.shape[0], action.shape[-1]):
+            raise ValueError(
+                f"noise must have shape (2, N, A) = {(2, x.shape[0], action.shape[-1])}, got {tuple(noise.shape)}"
+            )
         noise_now, noise_next = (None, None) if noise is None else (noise[0], noise[1])
         log_alpha = self.log_alpha
         alpha = log_alpha.detach().exp()
@@ -512,9 +529,17 @@ class BSACLoss(LossModule):
         loss_alpha = -log_alpha * (mean_log_prob + self.target_entropy)
         return loss_actor, loss_qvalue, loss_alpha, alpha, -mean_log_prob
 
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        """Losses on a batch of rows; see the class docstring for the keys."""
-        loss_actor, loss_qvalue, loss_alpha, alpha, entropy = self._losses(*self._read(tensordict))
+    def forward(self, tensordict: TensorDictBase, *, noise: torch.Tensor | None = None) -> TensorDictBase:
+        """Losses on a batch of rows (any batch shape; rows are flattened).
+
+        Args:
+            tensordict: rows carrying the loss's keys (see :class:`_AcceptedKeys`).
+            noise: optional standard-normal draws of shape (2, N, A) for the
+                reparametrised actions, [0] for the actor term, [1] for the
+                next action; drawn here if None. Fixing it makes a forward
+                pass deterministic (tests, comparisons).
+        """
+        loss_actor, loss_qvalue, loss_alpha, alpha, entropy = self._losses(*self._read(tensordict), noise=noise)
         return TensorDict(
             {
                 "loss_actor": loss_actor,

@@ -101,11 +101,11 @@ class BSACUpdater:
         self.loss = loss
         self.tau = float(tau)
         groups = [
-            {"params": list(loss.actor_network.parameters()), "lr": _positive("actor_lr", actor_lr or lr), "name": "actor"},
-            {"params": list(loss.qvalue_network.parameters()), "lr": _positive("critic_lr", critic_lr or lr), "name": "critic"},
+            {"params": list(loss.actor_network.parameters()), "lr": _positive("actor_lr", lr if actor_lr is None else actor_lr), "name": "actor"},
+            {"params": list(loss.qvalue_network.parameters()), "lr": _positive("critic_lr", lr if critic_lr is None else critic_lr), "name": "critic"},
         ]
         if not loss.fixed_alpha:
-            groups.append({"params": [loss.log_alpha], "lr": _positive("alpha_lr", alpha_lr or lr), "name": "alpha"})
+            groups.append({"params": [loss.log_alpha], "lr": _positive("alpha_lr", lr if alpha_lr is None else alpha_lr), "name": "alpha"})
         params = [p for g in groups for p in g["params"]]
         if adam == "auto":
             adam = "fused" if self._fused_ok(params) else "foreach"
