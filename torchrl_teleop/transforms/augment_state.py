@@ -114,12 +114,12 @@ class AugmentState(_EnvStatefulTransform):
         self._got_action = False
 
     # -------------------------------------------------------- configuration
-    def _resolve(self) -> None:
-        """Reads the delays of the transforms before this one."""
+    def _delays(self):
+        """The last ObservationDelay and ActionDelay before this transform,
+        the history length they require, and the history to use."""
         before = preceding_transforms(self)
         od = next((t for t in reversed(before) if isinstance(t, ObservationDelay)), None)
         ad = next((t for t in reversed(before) if isinstance(t, ActionDelay)), None)
-        self._od, self._ad = od, ad
         down = od.max_age if od is not None else 0
         up = ad.max_lag if ad is not None else 0
         required = down + up
@@ -132,7 +132,31 @@ class AugmentState(_EnvStatefulTransform):
                 f"the window must cover d_o + xi_o + d_a + xi_a = {down} + {up} = "
                 f"{required} actions; pass history >= {required} (or None for {required})."
             )
-        self.history = history
+        return od, ad, up, history
+
+    def set_container(self, container) -> None:
+        super().set_container(container)
+        # Check the history as soon as the chain is known (TransformedEnv
+        # attaches its Compose, which attaches this transform), not at the
+        # first reset.
+        self._delays()
+
+    @property
+    def history(self) -> int:
+        """K, the number of past actions in x_t (resolved from the chain)."""
+        if not self._resolved:
+            if self.__dict__.get("_container") is None:
+                if self._history_arg is None:
+                    raise RuntimeError("AugmentState(history=None) has no env to read delays from yet.")
+                return self._history_arg
+            self._resolve()
+        return self._history
+
+    def _resolve(self) -> None:
+        """Reads the delays of the transforms before this one."""
+        od, ad, up, history = self._delays()
+        self._od, self._ad = od, ad
+        self._history = history
         self.max_lag = up
         self.age_cap = history - up
         if self._obs_keys_arg is not None:
@@ -173,7 +197,7 @@ class AugmentState(_EnvStatefulTransform):
         B = self._batch_shape
         dtype = self._dtype
         parts = [td.get(k).reshape(*B, -1).to(dtype) for k in self.observation_keys]
-        K = self.history
+        K = self._history
         if K:
             window = self._hist.narrow(len(B), self._hp, K)
             parts.append(window.reshape(*B, -1).to(dtype))
@@ -194,7 +218,7 @@ class AugmentState(_EnvStatefulTransform):
         B = torch.Size(batch_shape)
         self._batch_shape = B
         self._device = device
-        K = self.history
+        K = self._history
         self._hist = torch.zeros(
             (*B, 2 * K, *self._action_shape), dtype=self._action_dtype, device=device
         )
@@ -222,7 +246,7 @@ class AugmentState(_EnvStatefulTransform):
             self._allocate(batch_size, tensordict_reset.device)
             mask = None
         bd = len(batch_size)
-        K = self.history
+        K = self._history
         if K:
             ad = self._ad
             if ad is not None and ad.initial_commands is not None:
@@ -257,7 +281,7 @@ class AugmentState(_EnvStatefulTransform):
     def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
         if self._hist is None:
             raise self._not_ready()
-        K = self.history
+        K = self._history
         if K:
             # The policy's own a_t: inverses run last-first, so no ActionDelay
             # before this transform has swapped it yet.
@@ -329,7 +353,7 @@ class AugmentState(_EnvStatefulTransform):
         if not dtype.is_floating_point:
             dtype = torch.get_default_dtype()
         self._dtype = dtype
-        self._n_x = n + self.history * n_act + 1
+        self._n_x = n + self._history * n_act + 1
         for key in (self.out_key, self.decision_key, self.decision_next_key):
             observation_spec[key] = Unbounded(
                 shape=(*batch_shape, self._n_x), dtype=dtype, device=device
@@ -338,5 +362,5 @@ class AugmentState(_EnvStatefulTransform):
         return observation_spec
 
     def __repr__(self) -> str:
-        history = self.history if self._resolved else self._history_arg
+        history = self._history if self._resolved else self._history_arg
         return f"{type(self).__name__}(history={history})"
