@@ -167,3 +167,28 @@ def reference_link(extra, delay: int, steps: int):
                 late += len(arrived)
         out.append((held, got, late))
     return out
+
+
+def reference_uplink(extra, delay: int, steps: int):
+    """Issue step j of the command the robot applies at each step (j < 0: the
+    initial command c_j) and the running count of late commands.
+
+    Command j (j >= 0) arrives at ``j + delay + extra[j]``; the initial
+    commands c_{-delay}..c_{-1} arrive at ``j + delay``; c_{-delay-1} is held
+    before anything arrives.
+    """
+    arrivals = {j: j + delay for j in range(-delay, 0)}
+    arrivals.update({j: j + delay + extra[j] for j in range(steps)})
+    held, late, out = -delay - 1, 0, []
+    for t in range(steps):
+        arrived = [j for j, a in arrivals.items() if a == t]
+        if arrived:
+            newest = max(arrived)
+            n_real = sum(j >= 0 for j in arrived)
+            if newest > held:
+                held = newest
+                late += n_real - (newest >= 0)
+            else:
+                late += n_real
+        out.append((held, late))
+    return out

@@ -10,33 +10,19 @@ from torchrl.envs import Compose, ParallelEnv, SerialEnv, TransformedEnv
 from torchrl.envs.utils import check_env_specs, step_mdp
 from torchrl.testing.mocking_classes import ContinuousActionVecMockEnv
 
-from _delay_utils import StepIndexEnv, action_delay_factory, make_transformed, mock_env
+from _delay_utils import (
+    StepIndexEnv,
+    action_delay_factory,
+    make_transformed,
+    mock_env,
+    reference_uplink,
+)
 from torchrl_teleop.transforms import ActionDelay, AugmentState, ReplayJitter
 
 
 def step_policy(td):
     """a_t = t + 100 (the observation of StepIndexEnv is t): an action names its step."""
     return td.set("action", td["observation"] + 100.0)
-
-
-def reference_uplink(extra, delay, steps):
-    """Issue step j of the command applied at each robot step (j < 0: initial c_j)
-    and the running count of late commands, written out per packet."""
-    arrivals = {j: j + delay for j in range(-delay, 0)}  # initial commands in flight
-    arrivals.update({j: j + delay + extra[j] for j in range(steps)})
-    held, late, out = -delay - 1, 0, []
-    for t in range(steps):
-        arrived = [j for j, a in arrivals.items() if a == t]
-        if arrived:
-            newest = max(arrived)
-            n_real = sum(j >= 0 for j in arrived)
-            if newest > held:
-                held = newest
-                late += n_real - (newest >= 0)
-            else:
-                late += n_real
-        out.append((held, late))
-    return out
 
 
 class TestActionDelayMatrix:
