@@ -11,7 +11,9 @@ training loop with periodic deterministic evaluation, checkpoints, final policy.
 
 A run writes into ``--out-dir`` (default ``runs/<algorithm>-d<delay>-s<seed>``):
 ``metrics.csv`` (always), ``checkpoint.pt`` (atomic, every ``--checkpoint-every``
-frames), ``policy.pt`` (the final policy, small), ``eval.json`` and ``config.json``.
+frames), ``policy.pt`` (the latest policy, small), ``snapshots/policy_<frames>.pt`` (the
+policy at every evaluation), ``eval.json`` (the final 100-episode evaluation) and
+``config.json``.
 """
 
 from __future__ import annotations
@@ -277,9 +279,13 @@ def train(cfg: Config, resume: bool) -> dict:
         atomic_torch_save({"loss": loss.state_dict(), "optimizer": updater.optimizer.state_dict(), "frames": frames,
                            "updates": updates, "elapsed": elapsed, "buffer": buf, "torch_rng": torch.get_rng_state()}, ckpt_path)
 
-    def export_policy():
-        save_policy(out / "policy.pt", actor.cpu() if device.type != "cpu" else actor, algorithm=cfg.algorithm,
-                    delay=delay, hidden=hidden, in_dim=in_dim, extra={"frames": frames, "seed": cfg.seed})
+    def export_policy(snapshot=False):
+        # policy.pt is always the latest; snapshots/policy_<frames>.pt keep every evaluated
+        # policy (a few hundred kB each) so that any point of the learning curve can be re-evaluated.
+        paths = [out / "policy.pt"] + ([out / "snapshots" / f"policy_{frames:08d}.pt"] if snapshot else [])
+        for path in paths:
+            save_policy(path, actor.cpu() if device.type != "cpu" else actor, algorithm=cfg.algorithm,
+                        delay=delay, hidden=hidden, in_dim=in_dim, extra={"frames": frames, "seed": cfg.seed})
         actor.to(device)
 
     def run_eval(episodes, seed):
@@ -343,7 +349,7 @@ def train(cfg: Config, resume: bool) -> dict:
             tqdm.write(f"[{frames:>7} frames | {elapsed / 60:5.1f} min] eval success {ev['success_rate']:.2f}, "
                        f"steps {ev['steps_mean']:.1f}, return {ev['return_mean']:.1f}, alpha {row.get('alpha', float('nan')):.3g}",
                        file=sys.stdout)
-            export_policy()
+            export_policy(snapshot=True)
         if frames >= next_ckpt or frames >= cfg.total_frames:
             next_ckpt += cfg.checkpoint_every
             elapsed = time.time() - t_start

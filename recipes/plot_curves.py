@@ -1,0 +1,63 @@
+"""Learning curves of one or more runs (their metrics.csv) as one PNG.
+
+    python recipes/plot_curves.py runs/bsac-d6-s0 runs/sacas-d6-s0 runs/mapping-d6-s0 runs/sac-d6-s0 \
+        --out results/learning_curves_d6.png
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import json
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+from torchrl_teleop.experiment import atomic_write_bytes  # noqa: E402
+
+
+def read_run(run: Path):
+    rows = list(csv.DictReader(open(run / "metrics.csv")))
+    cfg = json.loads((run / "config.json").read_text()) if (run / "config.json").exists() else {}
+    return rows, cfg
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("runs", nargs="+", type=Path)
+    p.add_argument("--out", required=True)
+    p.add_argument("--title", default="FreeFloating, constant delay 6 (d_o = d_a = 3)")
+    args = p.parse_args(argv)
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
+    panels = (("eval_success", "deterministic eval success rate"), ("eval_return", "deterministic eval return"),
+              ("eval_steps", "deterministic eval steps to capture"))
+    for run in args.runs:
+        rows, cfg = read_run(run)
+        if not rows:
+            continue
+        label = cfg.get("algorithm", run.name)
+        label = {"bsac": "BSAC", "sacas": "SACAS", "mapping": "Mapping", "sac": "SAC (delay-free)"}.get(label, label)
+        x = [int(r["frames"]) / 1000 for r in rows]
+        for ax, (key, _) in zip(axes, panels):
+            ax.plot(x, [float(r[key]) for r in rows], marker=".", label=label)
+    for ax, (_, title) in zip(axes, panels):
+        ax.set_title(title)
+        ax.set_xlabel("env steps (thousands)")
+        ax.grid(alpha=0.3)
+    axes[0].axhline(0.95, color="grey", ls="--", lw=1, label="paper's BSAC (0.95)")
+    axes[0].set_ylim(-0.02, 1.02)
+    axes[0].legend(loc="lower right", fontsize=8)
+    fig.suptitle(args.title)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    atomic_write_bytes(args.out, buf.getvalue())
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
