@@ -184,7 +184,10 @@ class FreeFloatingSim:
         self.target_pos = np.zeros((self.n, 3))
         self.prev_action = np.zeros((self.n, N_JOINTS))
         self.steps = np.zeros(self.n, dtype=np.int64)
-        self._vel = np.zeros(6)
+        # Preallocated per-robot buffers that observe() fills (no per-step allocations there).
+        self._q, self._qd = np.zeros((self.n, N_JOINTS)), np.zeros((self.n, N_JOINTS))
+        self._ee_pos, self._ee_mat, self._ee_vel = np.zeros((self.n, 3)), np.zeros((self.n, 9)), np.zeros((self.n, 6))
+        self._b_pos, self._b_mat, self._b_vel = np.zeros((self.n, 3)), np.zeros((self.n, 9)), np.zeros((self.n, 6))
         self.rng = np.random.default_rng(seed)
         self.reset()
         # The first reset() after construction draws from the fresh seed, like
@@ -237,30 +240,31 @@ class FreeFloatingSim:
         return out
 
     def observe(self) -> np.ndarray:
-        obs = np.empty((self.n, self.obs_dim))
-        vel = self._vel
+        """The state batch (num_envs, obs_dim). One pass over the robots copies the raw
+        MuJoCo quantities into preallocated arrays; the rest is batched NumPy."""
+        n = self.n
+        q, qd = self._q, self._qd
+        ee_pos, ee_mat, ee_vel = self._ee_pos, self._ee_mat, self._ee_vel
+        b_pos, b_mat, b_vel = self._b_pos, self._b_mat, self._b_vel
+        site, base, jq, jv = self.ee_site, self.base_id, self.joint_qpos, self.joint_qvel
+        obj_vel = mujoco.mj_objectVelocity
+        SITE, BODY = mujoco.mjtObj.mjOBJ_SITE, mujoco.mjtObj.mjOBJ_BODY
         for i, (m, d) in enumerate(zip(self.models, self.datas)):
-            o = obs[i]
-            o[0:3] = d.qpos[self.joint_qpos]
-            o[3:6] = d.qvel[self.joint_qvel]
-            o[6:9] = d.site_xpos[self.ee_site]
-            o[9:12] = rotmat_to_rpy(d.site_xmat[self.ee_site])
-            mujoco.mj_objectVelocity(m, d, mujoco.mjtObj.mjOBJ_SITE, self.ee_site, vel, 0)
-            o[12:15] = vel[3:]
-            o[15:18] = vel[:3]
-            k = 18
+            q[i] = d.qpos[jq]
+            qd[i] = d.qvel[jv]
+            ee_pos[i] = d.site_xpos[site]
+            ee_mat[i] = d.site_xmat[site]
+            obj_vel(m, d, SITE, site, ee_vel[i], 0)  # [angular, linear], world frame
             if self.free:
-                o[18:21] = d.xpos[self.base_id]
-                o[21:24] = rotmat_to_rpy(d.xmat[self.base_id])
-                mujoco.mj_objectVelocity(m, d, mujoco.mjtObj.mjOBJ_BODY, self.base_id, vel, 0)
-                o[24:27] = vel[3:]
-                o[27:30] = vel[:3]
-                k = 30
-            o[k : k + 3] = self.target_pos[i]
-            o[k + 3 : k + 6] = 0.0
-        k = self.obs_dim - 7
-        obs[:, -1] = np.linalg.norm(obs[:, 6:9] - obs[:, k : k + 3], axis=-1)
-        return obs
+                b_pos[i] = d.xpos[base]
+                b_mat[i] = d.xmat[base]
+                obj_vel(m, d, BODY, base, b_vel[i], 0)
+        parts = [q, qd, ee_pos, rotmat_to_rpy(ee_mat), ee_vel[:, 3:], ee_vel[:, :3]]
+        if self.free:
+            parts += [b_pos, rotmat_to_rpy(b_mat), b_vel[:, 3:], b_vel[:, :3]]
+        dist = np.linalg.norm(ee_pos - self.target_pos, axis=-1, keepdims=True)
+        parts += [self.target_pos, np.zeros((n, 3)), dist]
+        return np.concatenate(parts, axis=-1)
 
     def collisions(self) -> np.ndarray:
         """Whether any robot geom overlaps an obstacle sphere, per robot."""

@@ -152,23 +152,23 @@ class FreeFloatingEnv(EnvBase):
 
     # ------------------------------------------------------------------ helpers
     def _to_td(self, out: dict) -> TensorDict:
+        """One float and one bool conversion per call; the keys are views of them."""
         B = self.batch_size
-        shape = (self.num_envs,)
-
-        def t(x, dtype=torch.float32, last=None):
-            x = torch.as_tensor(np.asarray(x), dtype=dtype)
-            x = x.reshape(*shape, -1) if last is None else x.reshape(*shape, last)
-            return x.reshape(*B, x.shape[-1]).to(self.device)
-
-        td = {"observation": t(out["observation"])}
-        for k in _INFO_KEYS:
-            td[k] = t(out[k], last=1)
-        for k in _FLAG_KEYS:
-            td[k] = t(out[k], torch.bool, 1)
-        if "reward" in out:
-            td["reward"] = t(out["reward"], last=1)
-            td["terminated"] = t(out["terminated"], torch.bool, 1)
-            td["truncated"] = t(out["truncated"], torch.bool, 1)
+        n = self.num_envs
+        has_reward = "reward" in out
+        fkeys = ("observation", *_INFO_KEYS, *(("reward",) if has_reward else ()))
+        floats = np.concatenate([np.asarray(out[k], dtype=np.float32).reshape(n, -1) for k in fkeys], axis=-1)
+        bkeys = (*_FLAG_KEYS, *(("terminated", "truncated") if has_reward else ()))
+        bools = np.stack([np.asarray(out[k], dtype=bool).reshape(n) for k in bkeys], axis=-1)
+        ft = torch.from_numpy(floats).to(self.device).reshape(*B, floats.shape[-1])
+        bt = torch.from_numpy(bools).to(self.device).reshape(*B, bools.shape[-1])
+        d = OBS_DIM[self.mode]
+        td = {"observation": ft[..., :d]}
+        for j, k in enumerate(fkeys[1:]):
+            td[k] = ft[..., d + j : d + j + 1]
+        for j, k in enumerate(bkeys):
+            td[k] = bt[..., j : j + 1]
+        if has_reward:
             td["done"] = td["terminated"] | td["truncated"]
         return TensorDict(td, batch_size=B, device=self.device)
 
