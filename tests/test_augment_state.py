@@ -142,3 +142,16 @@ class TestAugmentStateModel:
             assert torch.equal(td["next", "decision_next_augmented"][b, t], td["next", "augmented"][b, j])
             # and the applied command is the policy's action of that decision
             assert torch.equal(td["next", "applied_action"][b, t], td["action"][b, j])
+
+
+def test_docstring_examples_run():
+    """The composing examples in the docstrings stay runnable."""
+    import doctest
+
+    import torchrl_teleop.transforms as pkg
+    from torchrl_teleop.transforms import _jitter, action_delay, augment_state, observation_delay
+
+    for module in (pkg, _jitter, observation_delay, action_delay, augment_state):
+        result = doctest.testmod(module, raise_on_error=False, verbose=False)
+        assert result.failed == 0, module.__name__
+        assert result.attempted > 0, module.__name__

@@ -69,7 +69,8 @@ class AugmentState(_EnvStatefulTransform):
         >>> x = td["augmented"]  # 3 observed, a_{t-2}, a_{t-1}, age feature
         >>> x.shape
         torch.Size([4, 6])
-        >>> bool((x[2:, 3:5].squeeze(-1) == td["action"][:2].reshape(-1, 2)).all()) or x.shape
+        >>> a = td["action"].squeeze(-1)
+        >>> torch.equal(x[2:, 3:5], torch.stack([a[:2], a[1:3]], -1))
         True
         >>> # the applied command of step t was chosen from x_{t-1}:
         >>> bool((td["next", "decision_augmented"][1:] == x[:-1]).all())

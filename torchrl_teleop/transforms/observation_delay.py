@@ -82,11 +82,12 @@ class ObservationDelay(_EnvStatefulTransform):
         ... )
         >>> env.transform[2].history  # d_o + xi_o + d_a
         4
-        >>> env.set_seed(0)
-        0
+        >>> _ = torch.manual_seed(0)
         >>> td = env.rollout(6)
-        >>> td["observation_age"].squeeze(-1)[:3]
-        tensor([1, 2, 3])
+        >>> td["observation_age"].squeeze(-1)[:2]  # nothing received yet: t + 1
+        tensor([1, 2])
+        >>> bool((td["observation_age"] <= 3).all())  # t + 1, then at most d_o + xi
+        True
         >>> td["augmented"].shape  # 3 observed + 4 x 1 actions + age
         torch.Size([6, 8])
         >>> bool((td["next", "applied_action"][1:] == td["action"][:-1]).all())
