@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 
 import torch
-from tensordict import TensorDictBase, unravel_key
+from tensordict import TensorDict, TensorDictBase, unravel_key
 from torchrl.data import Bounded, Categorical, Composite
 from torchrl.envs.transforms import Compose, Transform, TransformedEnv
 from torchrl.envs.transforms._base import FORWARD_NOT_IMPLEMENTED
@@ -128,8 +128,11 @@ def bool_spec(batch_shape, device) -> Categorical:
 def write_counters(td: TensorDictBase, key, counters) -> None:
     """Writes the ``(received, late, lost)`` tensors of a channel under
     ``key``; they are fresh tensors (see DelayChannel.counters)."""
-    for name, value in zip(COUNTER_NAMES, counters):
-        td.set((key, name), value)
+    # One sub-tensordict built at once costs half of three nested sets.
+    sub = TensorDict._new_unsafe(
+        dict(zip(COUNTER_NAMES, counters)), batch_size=td.batch_size, device=td.device
+    )
+    td.set(key, sub)
 
 
 def feature_size(shape, batch_dims: int) -> int:
