@@ -617,3 +617,36 @@ def test_state_dict_round_trip():
     a, b = _losses(loss, td, noise), _losses(other, td, noise)
     for k in a:
         torch.testing.assert_close(a[k], b[k])
+
+
+def test_resume_from_state_dicts_continues_identically():
+    """Checkpointing the loss and the optimiser mid-run and resuming gives the same run."""
+    lr = 1e-2
+    a = _make_loss(seed=0)
+    ua = BSACUpdater(a, lr=lr, adam="fused")
+    for step in range(2):
+        ua.update(_make_td(seed=step), noise=_noise(seed=step))
+    b = _make_loss(seed=7)
+    ub = BSACUpdater(b, lr=lr, adam="fused")
+    ub.update(_make_td(seed=99), noise=_noise(seed=99))  # b's optimiser has its own state
+    # deepcopy = through a file: torch's in-memory state dicts alias the tensors.
+    b.load_state_dict(copy.deepcopy(a.state_dict()))
+    ub.optimizer.load_state_dict(copy.deepcopy(ua.optimizer.state_dict()))
+    for step in range(2, 5):
+        ua.update(_make_td(seed=step), noise=_noise(seed=step))
+        ub.update(_make_td(seed=step), noise=_noise(seed=step))
+    for (name, pa), pb in zip(a.state_dict().items(), b.state_dict().values()):
+        torch.testing.assert_close(pa, pb, rtol=0, atol=0, msg=name)
+
+
+def test_learning_rate_changes_are_honoured():
+    loss = _make_loss()
+    updater = BSACUpdater(loss, lr=1e-2)
+    updater.update(_make_td(seed=0))
+    updater.update(_make_td(seed=1))  # the fast Adam path is active from here on
+    for group in updater.optimizer.param_groups:
+        group["lr"] = 0.0
+    before = [p.detach().clone() for p in loss.parameters()]
+    updater.update(_make_td(seed=2))
+    for p0, p in zip(before, loss.parameters()):
+        torch.testing.assert_close(p, p0, rtol=0, atol=0)

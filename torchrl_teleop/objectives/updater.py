@@ -112,6 +112,8 @@ class BSACUpdater:
         kwargs = {"fused": True} if adam == "fused" else {"foreach": adam == "foreach"}
         self.adam_impl = adam
         self.optimizer = torch.optim.Adam(groups, **kwargs)
+        self._params = params
+        self._fast_adam = None  # built after the first step, see _adam_step
         # The updater owns the target update: silence torchrl's "no target
         # updater" warning the way SoftUpdate does.
         loss._has_update_associated["qvalue_network"] = True
@@ -123,6 +125,65 @@ class BSACUpdater:
         except (RuntimeError, ValueError):
             return False
         return all(p.dtype in (torch.float16, torch.bfloat16, torch.float32, torch.float64) for p in params)
+
+    def _adam_step(self) -> None:
+        """``optimizer.step()``; for fused Adam, the same kernel called directly.
+
+        ``Optimizer.step`` spends a noticeable share of a small update in
+        Python bookkeeping (hooks, grouping by device, per-group loops). Once
+        the state exists, the fused path calls ``torch._fused_adam_`` once per
+        distinct hyper-parameter set on the optimiser's own state tensors, so
+        ``optimizer.state_dict()`` / ``load_state_dict()`` and learning-rate
+        changes in ``param_groups`` keep working (the cache is rebuilt when
+        the state tensors are replaced).
+        """
+        opt = self.optimizer
+        fast = self._fast_adam
+        if fast is not None:
+            state_obj, first_avg, plan = fast
+            if opt.state is not state_obj or opt.state[self._params[0]].get("exp_avg") is not first_avg:
+                fast = None
+        if fast is None:
+            opt.step()
+            self._fast_adam = self._plan_fast_adam()
+            return
+        # Groups that share hyper-parameters (the usual single lr) go in one call.
+        calls: dict = {}
+        for group, params, avgs, sqs, steps in fast[2]:
+            key = (group["lr"], group["betas"], group["weight_decay"], group["eps"])
+            c = calls.setdefault(key, ([], [], [], [], []))
+            c[0].extend(params)
+            c[2].extend(avgs)
+            c[3].extend(sqs)
+            c[4].extend(steps)
+        for (lr, (beta1, beta2), weight_decay, eps), (params, grads, avgs, sqs, steps) in calls.items():
+            grads.extend(p.grad for p in params)
+            if any(g is None for g in grads):
+                opt.step()  # a parameter without gradient: let torch handle it
+                return
+            torch._foreach_add_(steps, 1)
+            torch._fused_adam_(
+                params, grads, avgs, sqs, [], steps,
+                amsgrad=False, lr=lr, beta1=beta1, beta2=beta2, weight_decay=weight_decay,
+                eps=eps, maximize=False, grad_scale=None, found_inf=None,
+            )
+
+    def _plan_fast_adam(self):
+        opt = self.optimizer
+        if self.adam_impl != "fused":
+            return None
+        plan = []
+        for group in opt.param_groups:
+            if group["amsgrad"] or group["maximize"] or group.get("decoupled_weight_decay", False) or group.get("differentiable", False):
+                return None
+            if not isinstance(group["lr"], float):
+                return None
+            ps = group["params"]
+            st = [opt.state.get(p, {}) for p in ps]
+            if any("exp_avg" not in s for s in st):
+                return None
+            plan.append((group, ps, [s["exp_avg"] for s in st], [s["exp_avg_sq"] for s in st], [s["step"] for s in st]))
+        return (opt.state, opt.state[self._params[0]]["exp_avg"], plan)
 
     @torch.no_grad()
     def soft_update(self) -> None:
@@ -145,14 +206,14 @@ class BSACUpdater:
         """
         loss = self.loss
         loss_actor, loss_qvalue, loss_alpha, alpha, entropy = loss._losses(*loss._read(tensordict), noise=noise)
-        opt = self.optimizer
-        opt.zero_grad(set_to_none=True)
+        for p in self._params:  # zero_grad(set_to_none=True), without its bookkeeping
+            p.grad = None
         if loss_alpha.requires_grad:
             total = loss_actor + loss_qvalue + loss_alpha
         else:
             total = loss_actor + loss_qvalue
         total.backward()
-        opt.step()
+        self._adam_step()
         self.soft_update()
         return {
             "loss_actor": loss_actor.detach(),
