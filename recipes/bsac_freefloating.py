@@ -335,7 +335,7 @@ def train(cfg: Config, resume: bool) -> dict:
             win_t, win_frames, win_updates = now, 0, 0
             recent_r = np.mean(ep_returns[-20:]) if ep_returns else float("nan")
             recent_s = np.mean(ep_success[-20:]) if ep_success else float("nan")
-            bar.set_postfix(fps=f"{last['fps']:.0f}", ups=f"{last['ups']:.0f}", ret=f"{recent_r:.1f}", succ=f"{recent_s:.2f}")
+            bar.set_postfix(fps=f"{last['fps']:.0f}", ups=f"{last['ups']:.0f}", ret=f"{recent_r:.1f}", succ=f"{recent_s:.2f}", refresh=tty)
         if frames >= next_eval or frames >= cfg.total_frames:
             next_eval += cfg.eval_every
             ev = run_eval(cfg.eval_episodes, seed=10_000 + frames)
