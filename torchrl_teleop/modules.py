@@ -41,6 +41,8 @@ from torchrl.modules import ProbabilisticActor, TanhNormal
 
 __all__ = [
     "EnsembleQNet",
+    "ListEnsemble",
+    "as_ensemble",
     "make_actor",
     "make_critic",
     "mlp",
