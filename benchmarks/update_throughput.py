@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import argparse
 import copy
-import math
+import statistics
 import time
 
 import torch
@@ -69,7 +69,11 @@ def make_bsac(batch, device, hidden, adam="auto"):
         [batch],
         device=device,
     )
-    return lambda: updater.update(td)
+    def step():
+        return updater.update(td)
+
+    step.updater = updater
+    return step
 
 
 class _Critic(nn.Module):
@@ -219,53 +223,59 @@ def run(args) -> dict:
             steps[name] = make_bsac(args.batch, device, hidden, adam=name.split(":", 1)[1])
         else:
             steps[name] = CONTENDERS[name](args.batch, device, hidden)
-    if args.compile and device.type == "cuda":
-        # Optional: compile the loss math of BSAC (the optimiser step stays eager).
+    if args.compile:
+        # Experimental: compile BSAC's loss math (forward + backward through
+        # AOTAutograd); the optimiser step and target update stay eager. On a
+        # 2-core CPU this measured no gain (the time is in the matmuls).
         for name in steps:
-            pass
+            if name.startswith("bsac"):
+                loss = steps[name].updater.loss
+                loss._losses = torch.compile(loss._losses, dynamic=False)
     for name, step in steps.items():  # warm-up: allocator, lazy init, optimiser state
         for _ in range(args.warmup):
             step()
         _sync(device)
+    # Short slices, alternating order: neighbouring slices of all contenders
+    # see the same machine load, so the per-round ratios are comparable even
+    # when the absolute speed swings with other users' jobs.
     counts = {n: 0 for n in steps}
     times = {n: 0.0 for n in steps}
     per_round = {n: [] for n in steps}
-    slice_s = args.seconds / args.rounds
-    for rnd in range(args.rounds):
-        order = list(steps) if rnd % 2 == 0 else list(reversed(steps))
+    names = list(steps)
+    rnd = 0
+    while min(times.values()) < args.seconds:
+        order = names if rnd % 2 == 0 else names[::-1]
         for name in order:
             step = steps[name]
-            n = 0
             _sync(device)
             t0 = time.perf_counter()
-            while True:
-                for _ in range(10):
-                    step()
-                n += 10
-                _sync(device)
-                dt = time.perf_counter() - t0
-                if dt >= slice_s:
-                    break
-            counts[name] += n
+            for _ in range(args.slice):
+                step()
+            _sync(device)
+            dt = time.perf_counter() - t0
+            counts[name] += args.slice
             times[name] += dt
-            per_round[name].append(n / dt)
+            per_round[name].append(args.slice / dt)
+        rnd += 1
     return {n: (counts[n] / times[n], per_round[n]) for n in steps}
 
 
 def table(results: dict, args) -> str:
     ref = "bsac" if "bsac" in results else next(iter(results))
+    n_rounds = len(next(iter(results.values()))[1])
     lines = [
         f"batch {args.batch}, hidden {tuple(args.hidden)}, {args.threads} threads, device {args.device}, "
-        f"{args.seconds:g} s per contender in {args.rounds} interleaved rounds",
+        f">= {args.seconds:g} s per contender in {n_rounds} interleaved rounds of {args.slice} updates",
         "",
-        f"| contender | updates/s | {ref} speed-up (total) | per-round range |",
-        "| --- | ---: | ---: | --- |",
+        f"| contender | updates/s | {ref} speed-up (total time) | {ref} speed-up (median of rounds) | rounds 10%-90% |",
+        "| --- | ---: | ---: | ---: | --- |",
     ]
     ups_ref, rounds_ref = results[ref]
     for name, (ups, rounds) in results.items():
-        ratios = [a / b for a, b in zip(rounds_ref, rounds)]
+        ratios = sorted(a / b for a, b in zip(rounds_ref, rounds))
+        q = lambda f: ratios[min(len(ratios) - 1, int(f * len(ratios)))]
         lines.append(
-            f"| {name} | {ups:.0f} | {ups_ref / ups:.2f}x | {min(ratios):.2f}x - {max(ratios):.2f}x |"
+            f"| {name} | {ups:.1f} | {ups_ref / ups:.2f}x | {statistics.median(ratios):.2f}x | {q(0.1):.2f}x - {q(0.9):.2f}x |"
         )
     return "\n".join(lines)
 
@@ -273,7 +283,7 @@ def table(results: dict, args) -> str:
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--seconds", type=float, default=5.0, help="timed seconds per contender (all rounds)")
-    p.add_argument("--rounds", type=int, default=5, help="interleaved rounds")
+    p.add_argument("--slice", type=int, default=5, help="updates per contender per interleaved round")
     p.add_argument("--threads", type=int, default=2, help="torch.set_num_threads")
     p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     p.add_argument("--batch", type=int, default=256)
@@ -285,7 +295,7 @@ def main(argv=None):
         default=["bsac", "torchrl_sac", "eager_sac"],
         help="bsac, torchrl_sac, eager_sac, or bsac:<adam impl> (fused, foreach, for)",
     )
-    p.add_argument("--compile", action="store_true", help="(CUDA) torch.compile BSAC's loss math")
+    p.add_argument("--compile", action="store_true", help="experimental: torch.compile BSAC's loss math")
     args = p.parse_args(argv)
     print(table(run(args), args))
 
