@@ -6,6 +6,7 @@ training loop with periodic deterministic evaluation, checkpoints, final policy.
     python recipes/bsac_freefloating.py                       # BSAC, constant delay 6 (d_o = d_a = 3)
     python recipes/bsac_freefloating.py --algorithm sacas     # or mapping, sac (delay-free)
     python recipes/bsac_freefloating.py --delay 6 --obs-jitter 2 --seed 1 --total-frames 200000
+    python recipes/bsac_freefloating.py --obstacles 1 --out-dir runs/bsac-obstacles-d6-s0   # obstacle task
     python recipes/bsac_freefloating.py --resume runs/bsac-d6-s0   # continue a stopped run
     python recipes/bsac_freefloating.py --evaluate runs/bsac-d6-s0/policy.pt --episodes 100 --seed 7 --json out.json
 
@@ -54,6 +55,7 @@ class Config:
     obs_jitter: int = 0
     action_jitter: int = 0
     initial: str = "zeros"
+    obstacles: int = 0  # 1: the obstacle task (two spheres near the target, collision penalty C_obs)
     seed: int = 0
     total_frames: int = 150_000
     num_envs: int = 4
@@ -88,6 +90,8 @@ class Config:
                 raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(self, name)}")
         if self.frames_per_batch % self.num_envs:
             raise ValueError(f"--frames-per-batch ({self.frames_per_batch}) must be a multiple of --num-envs ({self.num_envs})")
+        if self.obstacles not in (0, 1):
+            raise ValueError(f"--obstacles must be 0 or 1, got {self.obstacles}")
         if self.utd <= 0:
             raise ValueError(f"--utd must be > 0, got {self.utd}")
         self.delay_config()  # validates the delay arguments
@@ -198,11 +202,15 @@ def run_evaluate(args) -> dict:
     delay = DelayConfig(**{**stored, **{k: v for k, v in overrides.items() if v is not None}})
     seed = 0 if args.seed is None else args.seed
     t0 = time.time()
-    res = evaluate(actor, delay, meta["algorithm"], episodes=args.episodes, seed=seed)
+    env_kwargs = dict(meta.get("env_kwargs", {}))
+    if args.obstacles is not None:
+        env_kwargs["obstacles"] = bool(args.obstacles)
+    res = evaluate(actor, delay, meta["algorithm"], episodes=args.episodes, seed=seed, env_kwargs=env_kwargs)
     res.update(policy=str(args.evaluate), algorithm=meta["algorithm"], delay=asdict(delay), wall_s=time.time() - t0)
     print(f"policy {args.evaluate} ({meta['algorithm']}), {delay.describe()}, {args.episodes} episodes, seed {seed}")
     print(f"success rate {res['success_rate']:.2f} (+/- {res['success_rate_stderr']:.2f} s.e.), "
-          f"average steps {res['steps_mean']:.2f} +/- {res['steps_std']:.2f}")
+          f"average steps {res['steps_mean']:.2f} +/- {res['steps_std']:.2f}"
+          + (f", collision rate {res['collision_rate']:.2f}" if env_kwargs.get("obstacles") else ""))
     if args.json:
         atomic_write_json(res, args.json)
     return res
@@ -229,7 +237,8 @@ def train(cfg: Config, resume: bool) -> dict:
     delay = cfg.delay_config()
     # On resume the env seed moves on, so resumed episodes are fresh draws.
     env_seed = cfg.seed + (0 if ckpt is None else 1_000_003 * (ckpt["frames"] // cfg.frames_per_batch + 1))
-    env = make_env(cfg.algorithm, delay, num_envs=cfg.num_envs, seed=env_seed)
+    env_kwargs = {"obstacles": True} if cfg.obstacles else {}
+    env = make_env(cfg.algorithm, delay, num_envs=cfg.num_envs, seed=env_seed, env_kwargs=env_kwargs)
 
     # ---------------------------------------------------------------- networks and loss
     pkey = POLICY_KEY[cfg.algorithm]
@@ -285,12 +294,13 @@ def train(cfg: Config, resume: bool) -> dict:
         paths = [out / "policy.pt"] + ([out / "snapshots" / f"policy_{frames:08d}.pt"] if snapshot else [])
         for path in paths:
             save_policy(path, actor.cpu() if device.type != "cpu" else actor, algorithm=cfg.algorithm,
-                        delay=delay, hidden=hidden, in_dim=in_dim, extra={"frames": frames, "seed": cfg.seed})
+                        delay=delay, hidden=hidden, in_dim=in_dim, extra={"frames": frames, "seed": cfg.seed, "env_kwargs": env_kwargs})
         actor.to(device)
 
     def run_eval(episodes, seed):
         actor.eval()
-        res = evaluate(actor.cpu() if device.type != "cpu" else actor, delay, cfg.algorithm, episodes=episodes, seed=seed)
+        res = evaluate(actor.cpu() if device.type != "cpu" else actor, delay, cfg.algorithm, episodes=episodes, seed=seed,
+                       env_kwargs=env_kwargs)
         actor.to(device).train()
         return res
 
