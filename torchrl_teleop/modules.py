@@ -88,7 +88,9 @@ def mlp(in_dim: int, out_dim: int, hidden: Sequence[int] = (256, 256), activatio
     layers: list[nn.Module] = []
     dims = (_check_dim("in_dim", in_dim), *hidden)
     for d_in, d_out in zip(dims[:-1], dims[1:]):
-        layers += [nn.Linear(d_in, d_out), act()]
+        # In place after a Linear is safe (Linear's backward does not need its
+        # output) and saves an allocation per layer per call.
+        layers += [nn.Linear(d_in, d_out), act(inplace=True) if act is nn.ReLU else act()]
     layers.append(nn.Linear(dims[-1], _check_dim("out_dim", out_dim)))
     return nn.Sequential(*layers)
 
