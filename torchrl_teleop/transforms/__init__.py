@@ -26,3 +26,26 @@ __all__ = [
     "UniformJitter",
     "ReplayJitter",
 ]
+
+# Fault and noise scenarios (the paper's robustness tables), see faults.py.
+from .faults import (  # noqa: E402
+    ActionNoise,
+    BaseMass,
+    BaseMassDecay,
+    CommInterruption,
+    ObservationNoise,
+    PacketLoss,
+    PeriodicJointFailure,
+    RandomJointFailure,
+)
+
+__all__ += [
+    "BaseMass",
+    "BaseMassDecay",
+    "PeriodicJointFailure",
+    "RandomJointFailure",
+    "ActionNoise",
+    "ObservationNoise",
+    "PacketLoss",
+    "CommInterruption",
+]

@@ -1,0 +1,436 @@
+"""The robustness suite: a trained policy under the paper's fault scenarios
+(Section IV-C and IV-D, Tables III-X, Fig. 7 and 9), ours beside the paper's.
+
+    python recipes/evaluate_robustness.py --policy results/bsac_d6_policy.pt --episodes 100 --seed 0 --out results/robustness
+    python recipes/evaluate_robustness.py --policy P --scenarios packet_loss,interruption --out /tmp/robustness
+    python recipes/evaluate_robustness.py --list                  # the scenarios and their parameters
+
+Every case is ``--episodes`` seeded trials simulated as one batch of robots
+(``experiment.evaluate``), with the delay configuration the policy was trained
+under (its file says which) and the faults of the case composed around the
+delay transforms (``torchrl_teleop.transforms.faults``). All cases use the same
+``--seed``, so they start from the same initial states and targets (common
+random numbers: differences between cases come from the faults). A case whose
+configuration is the nominal one (60 kg, no noise, the trained split) is run
+once and shared by the tables that list it.
+
+Outputs in ``--out`` (each written atomically, rewritten after every scenario
+so that a stopped run leaves what it finished):
+
+- ``robustness.csv``: scenario, parameter, success_rate, steps_mean, steps_std,
+  collision_rate, paper_success, paper_steps, and more columns after those;
+- ``robustness.md``: a table per paper table, the paper's numbers beside ours,
+  with the command, the policy file, the git commit, seed and episodes;
+- ``robustness.png``: success rate vs parameter, ours vs the paper, one panel per table.
+
+Two scenarios are not the paper's experiments and say so: ``obs_delay``
+evaluates the given policy (trained with one split d_o + d_a = d) under every
+split d_o = 0..d; Fig. 7 retrains a policy per split, which this does not.
+``obstacles`` is the direct transfer of Fig. 9 to the obstacle task
+(``FreeFloatingEnv(obstacles=True)``); the retraining of Fig. 10 is a training run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import math
+import shlex
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Callable
+
+import torch
+from tqdm import tqdm
+
+from torchrl_teleop.experiment import DelayConfig, atomic_write_bytes, evaluate, load_policy
+from torchrl_teleop.transforms import (
+    ActionNoise,
+    BaseMass,
+    BaseMassDecay,
+    CommInterruption,
+    ObservationNoise,
+    PacketLoss,
+    PeriodicJointFailure,
+    RandomJointFailure,
+)
+
+# ================================================================ the paper's numbers
+#: Tables III-X of the paper, typed from the text: parameter label -> (success rate,
+#: average steps "mean±std" or None where the table gives none). All with BSAC
+#: trained under a constant delay of 6 and transferred directly.
+PAPER = {
+    "III": {"60": (0.95, None), "30": (0.75, None), "45": (0.89, None), "75": (0.92, None), "90": (0.94, None)},
+    "IV": {
+        "joint 1, T1=5": (0.94, "120.48±39.66"),
+        "joint 1, T1=10": (0.75, "147.49±64.63"),
+        "joint 1, T1=15": (0.65, "166.25±67.55"),
+        "joint 2, T1=5": (0.95, "129.9±35.76"),
+        "joint 2, T1=10": (0.89, "168.36±47.44"),
+        "joint 2, T1=15": (0.45, "212.08±55.14"),
+        "joint 3, T1=5": (1.0, "121.48±22.6"),
+        "joint 3, T1=10": (0.97, "131.92±33.23"),
+        "joint 3, T1=15": (0.98, "139.46±30.19"),
+        "joints 1,2,3, T1=5": (0.98, "141.34±30.22"),
+        "joints 1,2,3, T1=10": (0.91, "181.53±41.19"),
+        "joints 1,2,3, T1=15": (0.18, "247.31±15.97"),
+    },
+    "V": {"0.2": (0.94, "135.53±39.16"), "0.5": (0.88, "188.05±42.38"), "0.8": (0.08, "249.36±14.83")},
+    "VI": {
+        "0": (0.95, "126.89±37.4"),
+        "0.005": (0.91, "129.37±47.09"),
+        "0.01": (0.88, "136.14±53.59"),
+        "0.015": (0.84, "153.16±54.64"),
+        "0.02": (0.68, "171.15±63.61"),
+        "0.025": (0.62, "178.18±68.43"),
+    },
+    "VII": {"0.2": (0.94, "129.07±33.79"), "0.5": (0.92, "136.71±34.49"), "0.8": (0.87, "143.98±51.21"),
+            "1.0": (0.0, "250.0±0.0")},
+    "VIII": {"5": (0.94, "128.17±39.96"), "10": (0.89, "146.46±47.73"), "15": (0.81, "162.48±54.06"),
+             "20": (0.0, "250.0±0.0")},
+    "IX": {
+        "0": (0.95, "126.89±37.4"),
+        "0.1": (0.94, "127.42±34.9"),
+        "0.2": (0.91, "130.01±38.71"),
+        "0.3": (0.91, "137.61±34.37"),
+        "0.4": (0.88, "148.61±38.76"),
+        "0.5": (0.85, "160.11±39.49"),
+    },
+    "X": {"2": (0.95, "125.39±38.43"), "4": (0.92, "135.47±37.21"), "6": (0.91, "147.03±41.76")},
+}
+
+
+# ================================================================ the scenarios
+@dataclass
+class Case:
+    """One evaluation: a parameter value of a scenario and how to build its faults."""
+
+    label: str
+    value: float | str
+    build: Callable[[DelayConfig], dict]  # -> evaluate() keyword arguments (fresh transforms)
+    nominal: bool = False  # the nominal configuration (shared between tables)
+
+
+@dataclass
+class Scenario:
+    name: str
+    table: str  # "III".."X", or the figure it relates to
+    title: str
+    param: str  # what the parameter is, with its unit
+    cases: list[Case] = field(default_factory=list)
+    note: str = ""
+
+
+def _nominal(delay):
+    return {}
+
+
+def scenarios(delay: DelayConfig, obs_delays: list[int]) -> dict[str, Scenario]:
+    """Every scenario of the suite, in the paper's order."""
+    out = {}
+
+    s = Scenario("base_mass", "III", "Varying mass of the base", "base mass (kg), inertia scaled alike")
+    for m in (30, 45, 60, 75, 90):
+        s.cases.append(Case(str(m), m, (lambda d, m=m: {"transforms_before": [BaseMass(float(m))]}), nominal=m == 60))
+    out[s.name] = s
+
+    s = Scenario("periodic_joint_failure", "IV", "Periodic joint failure (zero torque T1 of every T0 = 20 steps)",
+                 "faulty joint(s), T1 (steps)")
+    for joints, name in (([0], "joint 1"), ([1], "joint 2"), ([2], "joint 3"), (None, "joints 1,2,3")):
+        for t1 in (5, 10, 15):
+            s.cases.append(Case(f"{name}, T1={t1}", t1, (
+                lambda d, j=joints, t1=t1: {"transforms_before": [PeriodicJointFailure(t1, period=20, joints=j)]})))
+    out[s.name] = s
+
+    s = Scenario("random_joint_failure", "V", "Random joint failure (each joint fails with probability q per step)", "q")
+    for q in (0.2, 0.5, 0.8):
+        s.cases.append(Case(str(q), q, (lambda d, q=q: {"transforms_before": [RandomJointFailure(q)]})))
+    out[s.name] = s
+
+    s = Scenario("observation_noise", "VI", "Noisy observed data (Gaussian N(0, delta^2) on the telemetry, robot side)",
+                 "delta")
+    for dl in (0, 0.005, 0.01, 0.015, 0.02, 0.025):
+        s.cases.append(Case(str(dl), dl, (lambda d, dl=dl: {"transforms_before": [ObservationNoise(dl)]}), nominal=dl == 0))
+    out[s.name] = s
+
+    s = Scenario("packet_loss", "VII", "Packet loss on the downlink (the agent holds the last observation)", "p")
+    for p in (0.2, 0.5, 0.8, 1.0):
+        s.cases.append(Case(str(p), p, (lambda d, p=p: {"transforms_after": [PacketLoss(p)]})))
+    out[s.name] = s
+
+    s = Scenario("interruption", "VIII", "Communication interruptions (downlink blackout T1 of every T0 = 20 steps)",
+                 "T1 (steps)")
+    for t1 in (5, 10, 15, 20):
+        s.cases.append(Case(str(t1), t1, (lambda d, t1=t1: {"transforms_after": [CommInterruption(t1, period=20)]})))
+    out[s.name] = s
+
+    s = Scenario("action_noise", "IX", "Noisy action data (Gaussian N(0, delta^2) on the executed torque, clipped)",
+                 "delta (N m)")
+    for dl in (0, 0.1, 0.2, 0.3, 0.4, 0.5):
+        s.cases.append(Case(str(dl), dl, (lambda d, dl=dl: {"transforms_before": [ActionNoise(dl)]}), nominal=dl == 0))
+    out[s.name] = s
+
+    s = Scenario("mass_decay", "X", "Gradual base mass reduction (m % of the current mass every 10 steps)", "m (%)")
+    for m in (2, 4, 6):
+        s.cases.append(Case(str(m), m, (lambda d, m=m: {"transforms_before": [BaseMassDecay(float(m), every=10)]})))
+    out[s.name] = s
+
+    s = Scenario("obstacles", "Fig. 9", "Obstacle task, direct transfer (two spheres near the target)", "task",
+                 note="Fig. 9 shows the direct transfer failing; the paper gives no number. Retraining with the "
+                      "collision penalty (Fig. 10) is a training run, not an evaluation.")
+    s.cases.append(Case("obstacles", "obstacles", lambda d: {"env_kwargs": {"obstacles": True}}))
+    out[s.name] = s
+
+    s = Scenario("obs_delay", "Fig. 7 (related)",
+                 f"Evaluation of the policy trained with d_o={delay.obs_delay} under other splits d_o + d_a = {delay.delay}",
+                 "d_o (steps)",
+                 note=f"Not Fig. 7: Fig. 7 trains one policy per split (returns ~75 for every d_o); this evaluates the "
+                      f"single policy trained with d_o={delay.obs_delay}, d_a={delay.action_delay} under each split.")
+    for do in obs_delays:
+        s.cases.append(Case(str(do), do, (lambda d, do=do: {"delay": DelayConfig(**{**vars(d), "obs_delay": do})}),
+                            nominal=do == delay.obs_delay))
+    out[s.name] = s
+    return out
+
+
+# ================================================================ helpers
+def git_commit() -> str:
+    try:
+        out = subprocess.check_output(["git", "rev-parse", "--short", "HEAD"], text=True, stderr=subprocess.DEVNULL)
+        dirty = subprocess.run(["git", "diff", "--quiet", "HEAD", "--", "torchrl_teleop"], stderr=subprocess.DEVNULL)
+        return out.strip() + (" (library modified since)" if dirty.returncode == 1 else "")
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def fmt_steps(mean, std) -> str:
+    return f"{mean:.2f}±{std:.2f}"
+
+
+CSV_COLUMNS = ["scenario", "parameter", "success_rate", "steps_mean", "steps_std", "collision_rate",
+               "paper_success", "paper_steps", "table", "success_rate_stderr", "return_mean", "episodes", "seed",
+               "wall_s"]
+
+
+def to_csv(rows: list[dict]) -> bytes:
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=CSV_COLUMNS, extrasaction="ignore", lineterminator="\n")
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: ("" if r.get(k) is None else r[k]) for k in CSV_COLUMNS})
+    return buf.getvalue().encode()
+
+
+def to_markdown(rows: list[dict], scen: dict[str, Scenario], header: dict) -> bytes:
+    lines = ["# Robustness of a delay-trained policy (the paper's Tables III-X)", ""]
+    lines += [f"- command: `{header['command']}`",
+              f"- policy: `{header['policy']}` ({header['policy_meta']})",
+              f"- git commit: `{header['commit']}`",
+              f"- episodes per case: {header['episodes']}, seed: {header['seed']} (the same initial states in every case)",
+              f"- delay: {header['delay']}",
+              f"- written: {header['date']}, wall time so far {header['wall_min']:.1f} min",
+              "",
+              "Success rate and steps per episode (mean ± std over the episodes, a failed episode counts "
+              "250 steps as in the paper). Paper: BSAC, delay 6, 100 trials per case.",
+              ""]
+    by = {}
+    for r in rows:
+        by.setdefault(r["scenario"], []).append(r)
+    for name, s in scen.items():
+        if name not in by:
+            continue
+        lines += [f"## {s.table}: {s.title}", ""]
+        if s.note:
+            lines += [s.note, ""]
+        show_collision = name == "obstacles"
+        head = f"| {s.param} | success (ours) | success (paper) | steps (ours) | steps (paper) |"
+        sep = "| --- | --- | --- | --- | --- |"
+        if show_collision:
+            head += " collision rate |"
+            sep += " --- |"
+        if name == "obs_delay":
+            head += " return (ours) |"
+            sep += " --- |"
+        lines += [head, sep]
+        for r in by[name]:
+            ps = "" if r["paper_success"] is None else f"{r['paper_success']:.2f}"
+            line = (f"| {r['parameter']} | {r['success_rate']:.2f} ± {r['success_rate_stderr']:.2f} | {ps} | "
+                    f"{fmt_steps(r['steps_mean'], r['steps_std'])} | {r['paper_steps'] or ''} |")
+            if show_collision:
+                line += f" {r['collision_rate']:.2f} |"
+            if name == "obs_delay":
+                line += f" {r['return_mean']:.1f} |"
+            lines.append(line)
+        lines.append("")
+    lines += ["(± after our success rate: its standard error over the episodes.)", ""]
+    return "\n".join(lines).encode()
+
+
+def to_png(rows: list[dict], scen: dict[str, Scenario], title: str) -> bytes:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    by = {}
+    for r in rows:
+        by.setdefault(r["scenario"], []).append(r)
+    names = [n for n in scen if n in by]
+    ncol = min(3, len(names))
+    nrow = math.ceil(len(names) / ncol)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(5.2 * ncol, 3.8 * nrow), squeeze=False)
+    for ax, name in zip(axes.flat, names):
+        s, rs = scen[name], by[name]
+        if name == "periodic_joint_failure":
+            # one line per faulty-joint group, x = T1
+            for i, group in enumerate(("joint 1", "joint 2", "joint 3", "joints 1,2,3")):
+                g = [r for r in rs if r["parameter"].startswith(group + ",")]
+                if not g:
+                    continue
+                x = [int(r["parameter"].split("T1=")[1]) for r in g]
+                c = f"C{i}"
+                ax.plot(x, [r["success_rate"] for r in g], "o-", color=c, label=f"{group} (ours)")
+                px = [(xi, r["paper_success"]) for xi, r in zip(x, g) if r["paper_success"] is not None]
+                if px:
+                    ax.plot(*zip(*px), "s--", color=c, alpha=0.6, label=f"{group} (paper)")
+            ax.set_xticks([5, 10, 15])
+            ax.legend(fontsize=6, ncol=2)
+        else:
+            numeric = all(isinstance(r["value"], (int, float)) for r in rs)
+            x = [r["value"] if numeric else i for i, r in enumerate(rs)]
+            ax.plot(x, [r["success_rate"] for r in rs], "o-", color="C0", label="ours")
+            px = [(xi, r["paper_success"]) for xi, r in zip(x, rs) if r["paper_success"] is not None]
+            if px:
+                ax.plot(*zip(*px), "s--", color="C3", alpha=0.7, label="paper")
+            if name == "obstacles":
+                ax.plot(x, [r["collision_rate"] for r in rs], "^", color="C1", label="collision rate (ours)")
+            if not numeric:
+                ax.set_xticks(x, [r["parameter"] for r in rs])
+            ax.legend(fontsize=7)
+        ax.set_title(f"{s.table}: {s.title}", fontsize=8, wrap=True)
+        ax.set_xlabel(s.param, fontsize=8)
+        ax.set_ylabel("success rate", fontsize=8)
+        ax.set_ylim(-0.03, 1.03)
+        ax.grid(alpha=0.3)
+    for ax in list(axes.flat)[len(names):]:
+        ax.axis("off")
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    plt.close(fig)
+    return buf.getvalue()
+
+
+# ================================================================ main
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description="Evaluate a policy under the paper's fault scenarios (Tables III-X).")
+    p.add_argument("--policy", help="policy file written by the training recipe (policy.pt)")
+    p.add_argument("--episodes", type=int, default=100, help="trials per case, simulated as one batch (default 100)")
+    p.add_argument("--seed", type=int, default=0, help="seed of every case (default 0)")
+    p.add_argument("--scenarios", default="all",
+                   help="comma-separated subset of the scenarios (default all; see --list)")
+    p.add_argument("--obs-delay", default=None,
+                   help="comma-separated splits d_o for the obs_delay scenario (default 0..d)")
+    p.add_argument("--out", default="results/robustness", help="output folder (default results/robustness)")
+    p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    p.add_argument("--list", action="store_true", help="list the scenarios and their cases, and exit")
+    return p.parse_args(argv)
+
+
+def main(argv=None) -> list[dict]:
+    args = parse_args(argv)
+    torch.set_num_threads(args.threads)
+    if args.list:
+        for s in scenarios(DelayConfig(delay=6), list(range(7))).values():
+            print(f"{s.name:24s} {s.table:18s} {s.param}: {', '.join(c.label for c in s.cases)}")
+        return []
+    if not args.policy:
+        raise SystemExit("--policy PATH is required (a policy.pt written by recipes/bsac_freefloating.py)")
+    if args.episodes < 1:
+        raise SystemExit(f"--episodes={args.episodes} must be >= 1")
+    actor, meta = load_policy(args.policy)
+    algorithm = meta["algorithm"]
+    delay = DelayConfig(**meta["delay"])
+    if args.obs_delay is None:
+        obs_delays = list(range(delay.delay + 1))
+    else:
+        try:
+            obs_delays = [int(v) for v in args.obs_delay.split(",") if v.strip()]
+        except ValueError:
+            raise SystemExit(f"--obs-delay={args.obs_delay!r} must be comma-separated integers in 0..{delay.delay}")
+        bad = [v for v in obs_delays if not 0 <= v <= delay.delay]
+        if bad or not obs_delays:
+            raise SystemExit(f"--obs-delay={args.obs_delay!r}: every split must be in 0..{delay.delay} (d of the policy)")
+    scen = scenarios(delay, obs_delays)
+    if args.scenarios != "all":
+        wanted = [w.strip() for w in args.scenarios.split(",") if w.strip()]
+        unknown = [w for w in wanted if w not in scen]
+        if unknown or not wanted:
+            raise SystemExit(f"--scenarios: unknown {unknown}; allowed values: all or a comma-separated subset of "
+                             f"{list(scen)}")
+        scen = {k: v for k, v in scen.items() if k in wanted}
+
+    out = Path(args.out)
+    header = {
+        "command": shlex.join(["python", *sys.argv]) if argv is None else shlex.join(["python", "recipes/evaluate_robustness.py", *argv]),
+        "policy": args.policy,
+        "policy_meta": f"{algorithm}, trained {meta.get('frames', '?')} frames, seed {meta.get('seed', '?')}",
+        "commit": git_commit(),
+        "episodes": args.episodes,
+        "seed": args.seed,
+        "delay": delay.describe(),
+        "date": "",
+        "wall_min": 0.0,
+    }
+    n_cases = sum(len(s.cases) for s in scen.values())
+    n_unique = n_cases - max(0, sum(c.nominal for s in scen.values() for c in s.cases) - 1)
+    print(f"policy {args.policy} ({header['policy_meta']}), {delay.describe()}; {len(scen)} scenarios, "
+          f"{n_unique} evaluations of {args.episodes} episodes, seed {args.seed} -> {out}/")
+    rows: list[dict] = []
+    cache: dict[str, dict] = {}
+    t_start = time.time()
+    tty = sys.stderr.isatty()
+    # In a log file, a line every 30 s rather than one per refresh.
+    bar = tqdm(total=n_unique, unit="case", dynamic_ncols=tty, ncols=None if tty else 120, mininterval=0.1 if tty else 30)
+    for s in scen.values():
+        for c in s.cases:
+            if c.nominal and "nominal" in cache:
+                res = cache["nominal"]
+            else:
+                bar.set_description(f"{s.name} {c.label}", refresh=tty)
+                kwargs = {"delay": delay, **c.build(delay)}
+                t0 = time.time()
+                res = evaluate(actor, kwargs.pop("delay"), algorithm, episodes=args.episodes, seed=args.seed, **kwargs)
+                res["wall_s"] = round(time.time() - t0, 2)
+                bar.update(1)
+                if c.nominal:
+                    cache["nominal"] = res
+            paper = PAPER.get(s.table, {}).get(c.label)
+            rows.append({
+                "scenario": s.name, "parameter": c.label, "value": c.value, "table": s.table,
+                "success_rate": round(res["success_rate"], 4), "success_rate_stderr": round(res["success_rate_stderr"], 4),
+                "steps_mean": round(res["steps_mean"], 2), "steps_std": round(res["steps_std"], 2),
+                "collision_rate": round(res["collision_rate"], 4), "return_mean": round(res["return_mean"], 3),
+                "paper_success": None if paper is None else paper[0], "paper_steps": None if paper is None else paper[1],
+                "episodes": res["episodes"], "seed": args.seed, "wall_s": res["wall_s"],
+            })
+        # Rewrite the outputs after every scenario: a stopped run keeps what it finished.
+        header["date"] = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+        header["wall_min"] = (time.time() - t_start) / 60
+        atomic_write_bytes(out / "robustness.csv", to_csv(rows))
+        atomic_write_bytes(out / "robustness.md", to_markdown(rows, scen, header))
+        atomic_write_bytes(out / "robustness.png", to_png(
+            rows, scen, f"{Path(args.policy).name}: {header['policy_meta']}; {args.episodes} episodes, seed {args.seed}"))
+    bar.close()
+    print(f"done in {(time.time() - t_start) / 60:.1f} min: {out}/robustness.csv, robustness.md, robustness.png")
+    return rows
+
+
+if __name__ == "__main__":
+    main()

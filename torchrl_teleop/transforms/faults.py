@@ -1,0 +1,858 @@
+"""Fault and noise transforms: the robustness scenarios of the BSAC paper
+(Section IV-C and IV-D, Tables III-X) as composable TorchRL transforms.
+
+Where each one acts, and so where it goes in a ``Compose`` with the delay
+transforms (``experiment.make_env``'s ``transforms_before`` sit between the
+robot and the link, ``transforms_after`` on the agent's side):
+
+============================  =====================  ==========================================
+transform                     acts on                place
+============================  =====================  ==========================================
+:class:`BaseMass`             the robot (mass)       anywhere (robot side by convention)
+:class:`BaseMassDecay`        the robot (mass)       anywhere, after :class:`BaseMass` if both
+:class:`PeriodicJointFailure` the applied command    before ActionDelay (its inverse then runs
+:class:`RandomJointFailure`   the applied command    after ActionDelay's, on the command that
+:class:`ActionNoise`          the executed command   arrived at the robot)
+:class:`ObservationNoise`     the telemetry          before ObservationDelay (every packet
+                                                     carries its own reading error)
+:class:`PacketLoss`           the downlink           anywhere in the env of an ObservationDelay
+:class:`CommInterruption`     the downlink           (they make its channel drop packets)
+============================  =====================  ==========================================
+
+Per-env state: the transforms that follow a schedule keep a per-env step
+counter in the tensordict (``"fault_clock"``, steps since the env's reset, as
+torchrl's ``StepCounter`` does), so they survive ``ParallelEnv`` workers,
+collectors and partial resets; the downlink faults use the per-env clock of
+the ObservationDelay's channel. Random draws use torch's global generator, so
+``torch.manual_seed`` makes a scenario reproducible.
+
+Example (Table IV, joint 1 failing 10 of every 20 steps, under delay 6)::
+
+    >>> import torch
+    >>> from torchrl_teleop.experiment import DelayConfig, make_env
+    >>> from torchrl_teleop.transforms import PeriodicJointFailure, PacketLoss
+    >>> env = make_env("bsac", DelayConfig(delay=6), num_envs=2, seed=0,
+    ...                transforms_before=[PeriodicJointFailure(10, joints=[0])],
+    ...                transforms_after=[PacketLoss(0.5)])
+    >>> td = env.rollout(20)
+    >>> td["next", "joint_failed"][0, :, 0].int().tolist()  # joint 1 off at steps 0..9
+    [1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0]
+    >>> bool(td["next", "joint_failed"][..., 1:].any())     # joints 2 and 3 never
+    False
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+from tensordict import TensorDictBase, unravel_key
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.envs.batched_envs import BatchedEnvBase
+from torchrl.envs.transforms import Compose, Transform, TransformedEnv
+from torchrl.envs.transforms.utils import _get_reset
+
+from ._channel import DelayChannel
+from ._common import flatten_transforms, preceding_transforms
+from .observation_delay import ObservationDelay
+
+__all__ = [
+    "BaseMass",
+    "BaseMassDecay",
+    "PeriodicJointFailure",
+    "RandomJointFailure",
+    "ActionNoise",
+    "ObservationNoise",
+    "PacketLoss",
+    "CommInterruption",
+]
+
+INT64_MAX = torch.iinfo(torch.int64).max
+
+
+# ------------------------------------------------------------ argument checks
+def _check_int(name: str, value, low: int, high: int | None = None) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < low or (high is not None and value > high):
+        rng = f">= {low}" if high is None else f"in [{low}, {high}]"
+        raise ValueError(f"{name}={value!r} must be an integer {rng}")
+    return int(value)
+
+
+def _check_float(name: str, value, low: float, high: float | None = None, *, low_open: bool = False) -> float:
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    if ok:
+        ok = (value > low if low_open else value >= low) and (high is None or value <= high)
+    if not ok:
+        lo = f"({low}" if low_open else f"[{low}"
+        hi = "inf)" if high is None else f"{high}]"
+        raise ValueError(f"{name}={value!r} must be a finite number in {lo}, {hi}")
+    return float(value)
+
+
+def _check_joints(joints) -> tuple[int, ...] | None:
+    """``None`` (every joint) or distinct 0-based joint indices."""
+    if joints is None:
+        return None
+    if isinstance(joints, int) and not isinstance(joints, bool):
+        joints = (joints,)
+    if not isinstance(joints, Sequence) or isinstance(joints, str) or len(joints) == 0:
+        raise ValueError(
+            f"joints={joints!r} must be None (every joint) or a non-empty sequence of 0-based joint indices"
+        )
+    out = []
+    for j in joints:
+        if isinstance(j, bool) or not isinstance(j, int) or j < 0:
+            raise ValueError(f"joints={joints!r} must hold 0-based joint indices (integers >= 0), got {j!r}")
+        out.append(int(j))
+    if len(set(out)) != len(out):
+        raise ValueError(f"joints={joints!r} names a joint twice")
+    return tuple(out)
+
+
+def _robot_env(transform: Transform):
+    """The innermost env under the transform's TransformedEnv (the robot)."""
+    env = transform.container if transform.__dict__.get("_container") is not None else None
+    if env is None:
+        raise RuntimeError(
+            f"{type(transform).__name__} changes the robot's physics: use it in a TransformedEnv "
+            "whose base env has set_base_mass (e.g. FreeFloatingEnv)."
+        )
+    while isinstance(env, TransformedEnv):
+        env = env.base_env
+    return env
+
+
+def _set_base_mass(robot, mass, env_ids, scale_inertia: bool) -> None:
+    """``robot.set_base_mass`` that leaves the robots' physical state alone.
+
+    FreeFloatingEnv's set_base_mass recomputes the model constants with
+    ``mj_setConst``, which leaves each changed robot's mjData at ``qpos0``: the
+    joints jump to zero, at reset (the reset noise is lost) and in the middle
+    of an episode. The state (``mjSTATE_INTEGRATION``: time, qpos, qvel, act,
+    ctrl, mocap, ...) is saved before the call and restored after it, so only
+    the mass and inertia change. Envs without per-robot MuJoCo data
+    (``SerialEnv`` dispatch) are called as they are.
+    """
+    sim = getattr(robot, "sim", None)
+    models, datas = getattr(sim, "models", None), getattr(sim, "datas", None)
+    if models is None or datas is None:
+        robot.set_base_mass(mass, env_ids, scale_inertia)
+        return
+    import mujoco
+
+    ids = list(range(len(datas))) if env_ids is None else [int(i) for i in env_ids]
+    spec = mujoco.mjtState.mjSTATE_INTEGRATION
+    saved = []
+    for i in ids:
+        m, d = models[i], datas[i]
+        state = np.empty(mujoco.mj_stateSize(m, spec))
+        mujoco.mj_getState(m, d, state, spec)
+        saved.append(state)
+    robot.set_base_mass(mass, env_ids=env_ids, scale_inertia=scale_inertia)
+    for i, state in zip(ids, saved):
+        m, d = models[i], datas[i]
+        mujoco.mj_setState(m, d, state, spec)
+        mujoco.mj_forward(m, d)  # positions, contacts etc. of the restored state
+
+
+def _reset_ids(transform: Transform, tensordict: TensorDictBase | None, batch_size) -> list | None:
+    """The flat indices of the envs being reset, or None for all of them."""
+    if tensordict is None:
+        return None
+    reset_keys = transform.parent.reset_keys if transform.parent is not None else ["_reset"]
+    key = reset_keys[0]
+    if tensordict.get(key, None) is None:
+        return None
+    reset = _get_reset(key, tensordict).reshape(-1)
+    if bool(reset.all()):
+        return None
+    return reset.nonzero().squeeze(-1).tolist()
+
+
+class _ClockMixin:
+    """A per-env step counter in the tensordict: 0 at reset, t at the root of
+    row t, t + 1 in its ``"next"`` (as torchrl's StepCounter). Robot step t of
+    an env is the t-th step since that env's last reset."""
+
+    clock_key: tuple | str
+
+    def _clock_reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> torch.Tensor:
+        B = tensordict_reset.batch_size
+        zeros = torch.zeros((*B, 1), dtype=torch.int64, device=tensordict_reset.device)
+        old = tensordict.get(self.clock_key, None) if tensordict is not None else None
+        reset = None
+        if tensordict is not None and old is not None:
+            key = self.parent.reset_keys[0] if self.parent is not None else "_reset"
+            if tensordict.get(key, None) is not None:
+                reset = _get_reset(key, tensordict).reshape(*B, 1)
+        # Envs that are not reset keep their count (partial resets).
+        clock = zeros if reset is None else torch.where(reset, zeros, old.reshape(*B, 1))
+        tensordict_reset.set(self.clock_key, clock)
+        return clock
+
+    def _clock(self, tensordict: TensorDictBase) -> torch.Tensor:
+        clock = tensordict.get(self.clock_key, None)
+        if clock is None:
+            raise KeyError(
+                f"{type(self).__name__} needs the per-env step counter {self.clock_key!r} in the "
+                "tensordict (written at reset and at every step when the transform is in an env); "
+                "it is missing: reset the env before stepping, or set it when applying the transform "
+                "outside an env."
+            )
+        return clock
+
+    def _clock_spec(self, observation_spec: Composite) -> None:
+        B = observation_spec.shape
+        observation_spec[self.clock_key] = Bounded(
+            low=0, high=INT64_MAX, shape=(*B, 1), dtype=torch.int64, device=observation_spec.device
+        )
+
+
+# ================================================================ base mass
+class BaseMass(Transform):
+    """Sets the robot's base mass (kg) at every reset; the base inertia scales
+    alike (Table III: 30, 45, 60 (nominal), 75, 90 kg).
+
+    The base env must have ``set_base_mass(mass, env_ids=None, scale_inertia=True)``
+    (:class:`~torchrl_teleop.envs.FreeFloatingEnv`, batched with ``num_envs``);
+    with ``SerialEnv``/``ParallelEnv`` put the transform inside each worker's
+    env. Only the mass and inertia change: the robots' state is kept. The mass is set at reset rather than at construction because a
+    transform meets its env only there (``experiment.make_env`` builds the robot).
+    The data pass through unchanged.
+
+    Args:
+        mass (float): the base mass in kg, > 0.
+        scale_inertia (bool, optional): scale the base inertia by the same ratio
+            as the mass (the paper's "corresponding changes to inertia").
+            Defaults to ``True``.
+
+    Examples:
+        >>> from torchrl.envs import TransformedEnv
+        >>> from torchrl_teleop.envs import FreeFloatingEnv
+        >>> from torchrl_teleop.transforms import BaseMass
+        >>> env = TransformedEnv(FreeFloatingEnv(num_envs=2, seed=0), BaseMass(30.0))
+        >>> _ = env.reset()
+        >>> env.base_env.base_mass().tolist()
+        [30.0, 30.0]
+    """
+
+    def __init__(self, mass: float, scale_inertia: bool = True):
+        super().__init__()
+        self.mass = _check_float("mass", mass, 0.0, low_open=True)
+        if not isinstance(scale_inertia, bool):
+            raise ValueError(f"scale_inertia={scale_inertia!r} must be True or False")
+        self.scale_inertia = scale_inertia
+
+    def _robot(self):
+        robot = _robot_env(self)
+        if isinstance(robot, BatchedEnvBase):
+            # A method call dispatched to ParallelEnv workers in the middle of a
+            # reset desynchronises them (torchrl 0.15), and the robots' state
+            # must be kept across the call (see _set_base_mass): the transform
+            # belongs inside each worker.
+            raise TypeError(
+                f"BaseMass cannot set the mass of the robots of a {type(robot).__name__} from outside; put the "
+                "transform inside each worker's env: ParallelEnv(n, lambda: TransformedEnv(robot, BaseMass(m)))."
+            )
+        if not hasattr(robot, "set_base_mass"):
+            raise TypeError(
+                f"BaseMass needs a base env with set_base_mass (e.g. FreeFloatingEnv); "
+                f"got {type(robot).__name__}."
+            )
+        return robot
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        robot = self._robot()
+        ids = _reset_ids(self, tensordict, tensordict_reset.batch_size)
+        _set_base_mass(robot, self.mass, ids, self.scale_inertia)
+        return tensordict_reset
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        self._robot()  # a wrong base env fails when the env is built, before workers start
+        return observation_spec
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(mass={self.mass}, scale_inertia={self.scale_inertia})"
+
+
+class BaseMassDecay(_ClockMixin, Transform):
+    """Reduces the base mass by ``percent`` % of its current value every
+    ``every`` steps of an episode (Table X: m = 2, 4, 6 % every 10 steps, fuel
+    consumption); the inertia scales alike. Each env restarts from the nominal
+    mass at its reset (partial resets included).
+
+    Robot steps ``0..every-1`` of an episode run at the nominal mass ``M``,
+    steps ``k*every .. (k+1)*every - 1`` at ``M * (1 - percent/100)**k``. The
+    transform keeps each robot's current mass (in float64, so that the k-th
+    value is exactly k reductions of M) and sets it at every reduction.
+
+    The base env must be a (non-batched-worker) env with ``set_base_mass`` and
+    ``base_mass()`` (:class:`~torchrl_teleop.envs.FreeFloatingEnv`, batched
+    with ``num_envs``); inside ``ParallelEnv`` put it in each worker's env.
+
+    Written keys: ``clock_key`` (steps since reset, ``(*B, 1)`` int64) and, if
+    ``mass_key`` is not None, the base mass in kg during the next robot step
+    (``(*B, 1)`` float32).
+
+    Args:
+        percent (float): ``m``, the reduction per period in %, in ``[0, 100)``.
+        every (int, optional): the period in control steps, ``>= 1``. Defaults to 10.
+
+    Keyword Args:
+        mass (float, optional): the nominal mass in kg. Defaults to ``None``: the
+            mass each robot has at the env's first reset (60 kg for FreeFloatingEnv,
+            or what a :class:`BaseMass` placed before this transform set).
+        scale_inertia (bool, optional): scale the inertia with the mass. Defaults to ``True``.
+        clock_key (NestedKey, optional): the step counter. Defaults to ``"fault_clock"``.
+        mass_key (NestedKey or None, optional): defaults to ``"base_mass"``.
+
+    Examples:
+        >>> from torchrl.envs import TransformedEnv
+        >>> from torchrl_teleop.envs import FreeFloatingEnv
+        >>> from torchrl_teleop.transforms import BaseMassDecay
+        >>> env = TransformedEnv(FreeFloatingEnv(num_envs=2, seed=0), BaseMassDecay(2.0))
+        >>> td = env.rollout(21)
+        >>> [round(m, 4) for m in td["next", "base_mass"][0, 8:12, 0].tolist()]  # during steps 9..12
+        [60.0, 58.8, 58.8, 58.8]
+        >>> round(td["next", "base_mass"][0, -1, 0].item(), 4)  # during step 21
+        57.624
+    """
+
+    def __init__(
+        self,
+        percent: float,
+        every: int = 10,
+        *,
+        mass: float | None = None,
+        scale_inertia: bool = True,
+        clock_key="fault_clock",
+        mass_key="base_mass",
+    ):
+        super().__init__()
+        self.percent = _check_float("percent", percent, 0.0, 100.0)
+        if self.percent >= 100.0:
+            raise ValueError(f"percent={percent!r} must be a finite number in [0, 100) (a mass must stay > 0)")
+        self.every = _check_int("every", every, 1)
+        self.mass = None if mass is None else _check_float("mass", mass, 0.0, low_open=True)
+        if not isinstance(scale_inertia, bool):
+            raise ValueError(f"scale_inertia={scale_inertia!r} must be True or False")
+        self.scale_inertia = scale_inertia
+        self.clock_key = unravel_key(clock_key)
+        self.mass_key = None if mass_key is None else unravel_key(mass_key)
+        self.factor = 1.0 - self.percent / 100.0
+        # Per-robot nominal and current masses (float64), set at the first reset.
+        self._nominal = None
+        self._current = None
+
+    def clone(self):
+        out = super().clone()
+        out._nominal = out._current = None
+        return out
+
+    def _robot(self):
+        robot = _robot_env(self)
+        if isinstance(robot, BatchedEnvBase) or not (hasattr(robot, "set_base_mass") and hasattr(robot, "base_mass")):
+            raise TypeError(
+                "BaseMassDecay needs a base env with set_base_mass and base_mass (e.g. FreeFloatingEnv "
+                f"with num_envs=N), got {type(robot).__name__}; with SerialEnv/ParallelEnv put the "
+                "transform inside each worker's env."
+            )
+        return robot
+
+    def _write_mass(self, td: TensorDictBase) -> None:
+        if self.mass_key is not None:
+            B = td.batch_size
+            td.set(self.mass_key, self._current.to(torch.float32).reshape(*B, 1).to(td.device))
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        robot = self._robot()
+        if self._nominal is None:
+            current = robot.base_mass().to(torch.float64)
+            self._nominal = current if self.mass is None else torch.full_like(current, self.mass)
+            self._current = self._nominal.clone()
+            ids = None
+        else:
+            ids = _reset_ids(self, tensordict, tensordict_reset.batch_size)
+        if ids is None:
+            self._current = self._nominal.clone()
+        else:
+            self._current[ids] = self._nominal[ids]
+        nominal = self._nominal if ids is None else self._nominal[ids]
+        _set_base_mass(robot, nominal.numpy(), ids, self.scale_inertia)
+        self._clock_reset(tensordict, tensordict_reset)
+        self._write_mass(tensordict_reset)
+        return tensordict_reset
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        robot = self._robot()
+        clock = self._clock(tensordict) + 1
+        next_tensordict.set(self.clock_key, clock)
+        # Robot step ``clock`` is the first of a new period for these envs.
+        hits = (clock.reshape(-1) % self.every == 0).nonzero().squeeze(-1).tolist()
+        if hits and self.factor != 1.0:
+            # The transform keeps the current masses in float64 (the env's
+            # getter is float32): k reductions give exactly M * f**k.
+            self._current[hits] = self._current[hits] * self.factor
+            _set_base_mass(robot, self._current[hits].numpy(), hits, self.scale_inertia)
+        self._write_mass(next_tensordict)
+        return next_tensordict
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        self._robot()  # a wrong base env fails when the env is built, before workers start
+        self._clock_spec(observation_spec)
+        if self.mass_key is not None:
+            B = observation_spec.shape
+            observation_spec[self.mass_key] = Unbounded((*B, 1), dtype=torch.float32, device=observation_spec.device)
+        return observation_spec
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(percent={self.percent}, every={self.every}, mass={self.mass})"
+
+
+# ================================================================ joint failures
+class _JointFailure(Transform):
+    """Zeroes the torque of failed joints in the command the robot executes.
+
+    The failure is an inverse transform on the action: placed before
+    ActionDelay in the Compose, its inverse runs after ActionDelay's and so
+    acts on the command that arrived at the robot (``"applied_action"`` stays
+    the command as received; ``"joint_failed"`` says which joints ignored it).
+    """
+
+    def __init__(self, joints, *, action_key="action", failed_key="joint_failed"):
+        joints = _check_joints(joints)
+        action_key = unravel_key(action_key)
+        super().__init__(in_keys_inv=[action_key], out_keys_inv=[action_key])
+        self.joints = joints
+        self.action_key = action_key
+        self.failed_key = None if failed_key is None else unravel_key(failed_key)
+
+    def _joint_mask(self, action: torch.Tensor) -> torch.Tensor:
+        n = action.shape[-1]
+        if self.joints is None:
+            return torch.ones(n, dtype=torch.bool, device=action.device)
+        bad = [j for j in self.joints if j >= n]
+        if bad:
+            raise ValueError(
+                f"joints={list(self.joints)} names joints {bad} but the action has {n} joints "
+                f"(allowed indices 0..{n - 1})"
+            )
+        mask = torch.zeros(n, dtype=torch.bool, device=action.device)
+        mask[list(self.joints)] = True
+        return mask
+
+    def _failed(self, tensordict: TensorDictBase, action: torch.Tensor) -> torch.Tensor:
+        raise NotImplementedError
+
+    def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
+        action = tensordict.get(self.action_key)
+        failed = self._failed(tensordict, action) & self._joint_mask(action)
+        tensordict.set(self.action_key, action.masked_fill(failed, 0.0))
+        if self.failed_key is not None:
+            # ``tensordict`` is the inverse's copy: it reaches this transform's
+            # _step, not the collected row.
+            tensordict.set(self.failed_key, failed)
+        return tensordict
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        if self.failed_key is not None:
+            failed = tensordict.get(self.failed_key, None)
+            if failed is None:
+                failed = torch.zeros(self._action_shape(next_tensordict), dtype=torch.bool, device=next_tensordict.device)
+            next_tensordict.set(self.failed_key, failed.clone())
+        return next_tensordict
+
+    def _action_shape(self, td: TensorDictBase):
+        return self.parent.full_action_spec[self.action_key].shape
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        if self.failed_key is not None:
+            shape = self._action_shape(tensordict_reset)
+            tensordict_reset.set(self.failed_key, torch.zeros(shape, dtype=torch.bool, device=tensordict_reset.device))
+        return tensordict_reset
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        if self.failed_key is not None:
+            spec = self.parent.full_action_spec[self.action_key]
+            self._joint_mask(spec.zero())  # bad joint indices fail when the env is built
+            observation_spec[self.failed_key] = Categorical(
+                2, shape=spec.shape, dtype=torch.bool, device=observation_spec.device
+            )
+        return observation_spec
+
+
+class PeriodicJointFailure(_ClockMixin, _JointFailure):
+    """The chosen joints apply zero torque during the first ``duration``
+    steps of every ``period`` steps of an episode (Table IV: T0 = 20,
+    T1 = 5, 10, 15; joint 1, 2, 3 or all three).
+
+    Joint ``j`` fails at robot step ``t`` (steps since the env's reset) iff
+    ``t % period < duration``: steps ``0..duration-1``, ``period..period+duration-1``, ...
+    The counter lives in the tensordict (``clock_key``), so partial resets
+    restart the pattern of the reset envs only.
+
+    Args:
+        duration (int): ``T1``, failed steps per period, in ``[0, period]``.
+        period (int, optional): ``T0``, ``>= 1``. Defaults to 20.
+
+    Keyword Args:
+        joints (int, sequence of int or None, optional): the failing joints as
+            0-based indices into the action (the paper's joint 1 is ``0``).
+            Defaults to ``None``: every joint.
+        action_key (NestedKey, optional): defaults to ``"action"``.
+        clock_key (NestedKey, optional): the step counter. Defaults to ``"fault_clock"``.
+        failed_key (NestedKey or None, optional): where the ``(*B, n_act)`` bool
+            mask of failed joints of each step goes (in ``"next"``). Defaults to
+            ``"joint_failed"``; ``None`` writes none.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_teleop.transforms import PeriodicJointFailure
+        >>> t = PeriodicJointFailure(5, period=20, joints=[0, 2])
+        >>> td = TensorDict(action=torch.ones(3), fault_clock=torch.tensor([4]))
+        >>> t.inv(td)["action"].tolist()   # step 4 of 20: joints 1 and 3 off
+        [0.0, 1.0, 0.0]
+        >>> td["fault_clock"] = torch.tensor([5])
+        >>> t.inv(td)["action"].tolist()
+        [1.0, 1.0, 1.0]
+    """
+
+    def __init__(self, duration: int, period: int = 20, *, joints=None, action_key="action",
+                 clock_key="fault_clock", failed_key="joint_failed"):
+        period = _check_int("period", period, 1)
+        duration = _check_int("duration", duration, 0, period)
+        super().__init__(joints, action_key=action_key, failed_key=failed_key)
+        self.period, self.duration = period, duration
+        self.clock_key = unravel_key(clock_key)
+
+    def _failed(self, tensordict, action):
+        clock = self._clock(tensordict)
+        return (clock % self.period) < self.duration  # (*B, 1), broadcast over joints
+
+    def _step(self, tensordict, next_tensordict):
+        next_tensordict.set(self.clock_key, self._clock(tensordict) + 1)
+        return super()._step(tensordict, next_tensordict)
+
+    def _reset(self, tensordict, tensordict_reset):
+        self._clock_reset(tensordict, tensordict_reset)
+        return super()._reset(tensordict, tensordict_reset)
+
+    def transform_observation_spec(self, observation_spec):
+        self._clock_spec(observation_spec)
+        return super().transform_observation_spec(observation_spec)
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(duration={self.duration}, period={self.period}, joints={self.joints})"
+
+
+class RandomJointFailure(_JointFailure):
+    """Each chosen joint fails (zero torque) independently with probability
+    ``prob`` at every step (Table V: q = 0.2, 0.5, 0.8).
+
+    Args:
+        prob (float): ``q``, in ``[0, 1]``.
+
+    Keyword Args:
+        joints, action_key, failed_key: as in :class:`PeriodicJointFailure`.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_teleop.transforms import RandomJointFailure
+        >>> _ = torch.manual_seed(0)
+        >>> out = RandomJointFailure(0.5).inv(TensorDict(action=torch.ones(10000, 3), batch_size=[10000]))
+        >>> round(1 - out["action"].mean().item(), 1)  # fraction of failed joint-steps
+        0.5
+    """
+
+    def __init__(self, prob: float, *, joints=None, action_key="action", failed_key="joint_failed"):
+        prob = _check_float("prob", prob, 0.0, 1.0)
+        super().__init__(joints, action_key=action_key, failed_key=failed_key)
+        self.prob = prob
+
+    def _failed(self, tensordict, action):
+        return torch.rand(action.shape, device=action.device) < self.prob
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(prob={self.prob}, joints={self.joints})"
+
+
+# ================================================================ noise
+class ActionNoise(Transform):
+    """Adds Gaussian noise N(0, std^2) to the command the robot executes
+    (Table IX: std = 0.1 .. 0.5 on torques limited to +/-0.5 N m).
+
+    An inverse transform on the action: before ActionDelay in the Compose it
+    acts on the command that arrived at the robot. It does not clip: the env
+    does (FreeFloatingEnv clips to the torque limits, as real motors saturate).
+
+    Args:
+        std (float): ``delta``, >= 0.
+
+    Keyword Args:
+        action_key (NestedKey, optional): defaults to ``"action"``.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_teleop.transforms import ActionNoise
+        >>> _ = torch.manual_seed(0)
+        >>> out = ActionNoise(0.3).inv(TensorDict(action=torch.zeros(10000, 3), batch_size=[10000]))
+        >>> round(out["action"].std().item(), 2)
+        0.3
+    """
+
+    def __init__(self, std: float, *, action_key="action"):
+        std = _check_float("std", std, 0.0)
+        action_key = unravel_key(action_key)
+        super().__init__(in_keys_inv=[action_key], out_keys_inv=[action_key])
+        self.std = std
+
+    def _inv_apply_transform(self, action: torch.Tensor) -> torch.Tensor:
+        if self.std == 0.0:
+            return action
+        return action + self.std * torch.randn_like(action)
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(std={self.std})"
+
+
+class ObservationNoise(Transform):
+    """Adds Gaussian noise N(0, std^2) to every component of the observation
+    (Table VI: std = 0.005 .. 0.025; the paper's s_noise(t) = s_t + s_Delta(t)).
+
+    Where it enters: put it before ObservationDelay (robot side). The noise is
+    the sensor's reading error, so each telemetry packet carries its own draw,
+    delayed with the packet, and a held packet keeps its noise while it is
+    held (an agent-side noise would redraw it at every step). The belief
+    written by ObservationDelay is then the noisy reading too; the actor (which
+    reads ``"augmented"``) is what these scenarios test.
+
+    A bounded observation spec becomes unbounded (noise leaves any bound).
+
+    Args:
+        std (float): ``delta``, >= 0.
+
+    Keyword Args:
+        in_keys (NestedKey or list, optional): the observations. Defaults to ``["observation"]``.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_teleop.transforms import ObservationNoise
+        >>> _ = torch.manual_seed(0)
+        >>> out = ObservationNoise(0.01)(TensorDict(observation=torch.zeros(10000, 37), batch_size=[10000]))
+        >>> round(out["observation"].std().item(), 3)
+        0.01
+    """
+
+    def __init__(self, std: float, *, in_keys=None):
+        std = _check_float("std", std, 0.0)
+        if in_keys is None:
+            in_keys = ["observation"]
+        super().__init__(in_keys=in_keys, out_keys=in_keys)
+        self.std = std
+
+    def _apply_transform(self, obs: torch.Tensor) -> torch.Tensor:
+        if self.std == 0.0:
+            return obs
+        return obs + self.std * torch.randn_like(obs)
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        # The first reading of an episode is as noisy as the others.
+        return self._call(tensordict_reset)
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        for key in self.in_keys:
+            spec = observation_spec[key]
+            if isinstance(spec, Bounded):
+                observation_spec[key] = Unbounded(shape=spec.shape, dtype=spec.dtype, device=spec.device)
+        return observation_spec
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(std={self.std}, in_keys={self.in_keys})"
+
+
+# ================================================================ downlink faults
+class _FaultyDownlink(DelayChannel):
+    """ObservationDelay's channel with the drop rules of downlink faults
+    (DelayChannel.drop_mask is the hook for loss models)."""
+
+    def __init__(self, base: DelayChannel):
+        super().__init__(base.delay, base.jitter, base.loss_prob, has_virtual=base.has_virtual)
+        # Explicit send and arrival steps: the constant-delay fast path
+        # assumes that every packet arrives.
+        self.fast = False
+        self.faults: list = []
+
+    def drop_mask(self, send_time: torch.Tensor) -> torch.Tensor | None:
+        lost = super().drop_mask(send_time)
+        for fault in self.faults:
+            m = fault.drop_mask(send_time)
+            if m is not None:
+                lost = m if lost is None else lost | m
+        return lost
+
+
+class _DownlinkFault(Transform):
+    """Makes the downlink of the ObservationDelay in the same env lose packets.
+
+    It finds that ObservationDelay (the nearest one before it in the env, else
+    the first after it) and gives its channel this transform's drop rule, so
+    the lost packets never arrive, the agent holds the last observation it
+    received (its age grows) and they are counted in ``("downlink",
+    "packets_lost")``. The data pass through unchanged.
+
+    The link must be attached before the ObservationDelay's first reset: it is
+    when the env is built (``TransformedEnv(env, Compose(...))``, ``append``)
+    or, at the latest, at the first reset when this transform comes first.
+    """
+
+    def drop_mask(self, send_time: torch.Tensor) -> torch.Tensor | None:
+        """Which of the packets sent now (per env, at ``send_time`` steps since
+        the env's reset, ``(*B, 1)`` int64) are lost; ``None`` for none."""
+        raise NotImplementedError
+
+    def _find_downlink(self) -> ObservationDelay | None:
+        before = [t for t in preceding_transforms(self) if isinstance(t, ObservationDelay)]
+        if before:
+            return before[-1]
+        # After this transform, in its Compose and the ones around it.
+        node = self
+        ref = node.__dict__.get("_container")
+        while ref is not None:
+            container = ref()
+            if not isinstance(container, Compose):
+                break
+            idx = next(i for i, t in enumerate(container.transforms) if t is node)
+            after = flatten_transforms(container.transforms[idx + 1:])
+            found = [t for t in after if isinstance(t, ObservationDelay)]
+            if found:
+                return found[0]
+            node, ref = container, container.__dict__.get("_container")
+        return None
+
+    def _attach(self, strict: bool) -> None:
+        od = self._find_downlink()
+        if od is None:
+            if strict:
+                raise RuntimeError(
+                    f"{type(self).__name__} acts on the downlink of an ObservationDelay, but its env "
+                    "has none: put it in the same Compose (or TransformedEnv stack) as an ObservationDelay."
+                )
+            return
+        ch = od.channel
+        if isinstance(ch, _FaultyDownlink):
+            if not any(f is self for f in ch.faults):
+                ch.faults.append(self)
+            return
+        if ch.allocated:
+            if strict:
+                raise RuntimeError(
+                    f"{type(self).__name__} was added after its ObservationDelay's first reset; add it "
+                    "when the env is built, or reset the env again after building a new one."
+                )
+            return
+        faulty = _FaultyDownlink(ch)
+        faulty.faults.append(self)
+        od.channel = faulty
+
+    def set_container(self, container) -> None:
+        super().set_container(container)
+        self._attach(strict=False)
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        self._attach(strict=True)
+        return tensordict_reset
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        # Specs are built before the ObservationDelay allocates its channel.
+        self._attach(strict=False)
+        return observation_spec
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        raise NotImplementedError(
+            f"{type(self).__name__} acts on the downlink of an ObservationDelay inside an env; "
+            "it has nothing to do on a tensordict outside one (replay buffer, module)."
+        )
+
+
+class PacketLoss(_DownlinkFault):
+    """Each telemetry packet is lost with probability ``prob``, independently
+    (Table VII: p = 0.2, 0.5, 0.8, 1.0); the agent holds the last observation
+    it received. With ``prob=1`` nothing ever arrives, not even s_0.
+
+    Works with ObservationDelay's own ``loss_prob`` (a packet is lost if
+    either drops it), jitter and partial resets (the channel is per env).
+
+    Args:
+        prob (float): ``p``, in ``[0, 1]``.
+
+    Examples:
+        >>> from torchrl.envs import Compose, TransformedEnv
+        >>> from torchrl_teleop.envs import FreeFloatingEnv
+        >>> from torchrl_teleop.transforms import ObservationDelay, PacketLoss
+        >>> env = TransformedEnv(FreeFloatingEnv(num_envs=2, seed=0), Compose(ObservationDelay(3), PacketLoss(1.0)))
+        >>> td = env.rollout(10)
+        >>> td["next", "downlink", "packets_lost"][:, -1, 0].tolist()  # s_0..s_10 all lost
+        [11, 11]
+        >>> bool((td["next", "observation"] == 0).all())
+        True
+    """
+
+    def __init__(self, prob: float):
+        super().__init__()
+        self.prob = _check_float("prob", prob, 0.0, 1.0)
+
+    def drop_mask(self, send_time):
+        if self.prob <= 0.0:
+            return None
+        if self.prob >= 1.0:
+            return torch.ones(send_time.shape, dtype=torch.bool, device=send_time.device)
+        return torch.rand(send_time.shape, device=send_time.device) < self.prob
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(prob={self.prob})"
+
+
+class CommInterruption(_DownlinkFault):
+    """Periodic blackouts of the downlink: the telemetry sent during the first
+    ``duration`` steps of every ``period`` steps of an episode is lost
+    (Table VIII: T0 = 20, T1 = 5, 10, 15, 20); the agent holds the last
+    observation it received.
+
+    The packet of step ``t`` (since the env's reset) is lost iff
+    ``t % period < duration``. The blackout is on the sending side: with a
+    downlink delay ``d_o`` the agent's view freezes from ``d_o`` steps after a
+    blackout starts until ``d_o`` steps after it ends. ``duration == period``
+    cuts the link for good.
+
+    Args:
+        duration (int): ``T1``, in ``[0, period]``.
+        period (int, optional): ``T0``, ``>= 1``. Defaults to 20.
+
+    Examples:
+        >>> from torchrl.envs import Compose, TransformedEnv
+        >>> from torchrl_teleop.envs import FreeFloatingEnv
+        >>> from torchrl_teleop.transforms import CommInterruption, ObservationDelay
+        >>> env = TransformedEnv(FreeFloatingEnv(seed=0), Compose(ObservationDelay(0), CommInterruption(2, period=5)))
+        >>> td = env.rollout(9)
+        >>> td["next", "observation_received"][:, 0].int().tolist()  # steps 1..9
+        [0, 1, 1, 1, 0, 0, 1, 1, 1]
+    """
+
+    def __init__(self, duration: int, period: int = 20):
+        super().__init__()
+        self.period = _check_int("period", period, 1)
+        self.duration = _check_int("duration", duration, 0, self.period)
+
+    def drop_mask(self, send_time):
+        if self.duration == 0:
+            return None
+        return (send_time % self.period) < self.duration
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(duration={self.duration}, period={self.period})"
