@@ -248,10 +248,9 @@ class BaseMass(Transform):
     def _robot(self):
         robot = _robot_env(self)
         if isinstance(robot, BatchedEnvBase):
-            # A method call dispatched to ParallelEnv workers in the middle of a
-            # reset desynchronises them (torchrl 0.15), and the robots' state
-            # must be kept across the call (see _set_base_mass): the transform
-            # belongs inside each worker.
+            # The robots' state must be kept across set_base_mass (see
+            # _set_base_mass), which needs their MuJoCo data in this process:
+            # the transform belongs inside each worker.
             raise TypeError(
                 f"BaseMass cannot set the mass of the robots of a {type(robot).__name__} from outside; put the "
                 "transform inside each worker's env: ParallelEnv(n, lambda: TransformedEnv(robot, BaseMass(m)))."
