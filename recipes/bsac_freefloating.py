@@ -284,7 +284,9 @@ def train(cfg: Config, resume: bool) -> dict:
         )
 
     def checkpoint():
-        buf = rb[: len(rb)].cpu() if len(rb) else None
+        # Only the filled rows, copied: a slice of the storage is a view, and saving a view
+        # would write the whole preallocated buffer (buffer_size rows).
+        buf = rb.storage._storage[: len(rb)].cpu().clone() if len(rb) else None
         atomic_torch_save({"loss": loss.state_dict(), "optimizer": updater.optimizer.state_dict(), "frames": frames,
                            "updates": updates, "elapsed": elapsed, "buffer": buf, "torch_rng": torch.get_rng_state()}, ckpt_path)
 

@@ -301,6 +301,19 @@ def test_set_base_mass_scales_inertia():
         env.set_base_mass(-1.0)
 
 
+def test_set_base_mass_keeps_the_live_state():
+    sim = FreeFloatingSim(SimConfig(num_envs=2), seed=4)
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        sim.step(rng.uniform(-0.5, 0.5, (2, 3)))
+    qpos = [d.qpos.copy() for d in sim.datas]
+    qvel = [d.qvel.copy() for d in sim.datas]
+    sim.set_base_mass(45.0)
+    for d, q, v in zip(sim.datas, qpos, qvel):
+        np.testing.assert_array_equal(d.qpos, q)
+        np.testing.assert_array_equal(d.qvel, v)
+
+
 def test_lighter_base_moves_more():
     def base_travel(mass):
         sim = FreeFloatingSim(SimConfig(num_envs=1, q_noise=0, qvel_noise=0), seed=0)

@@ -314,8 +314,10 @@ class FreeFloatingSim:
             m.body_mass[self.base_id] = mval
             if scale_inertia:
                 m.body_inertia[self.base_id] = self.nominal_base_inertia * (mval / self.nominal_base_mass)
-            # Derived constants (subtree masses etc.) follow the new mass.
-            mujoco.mj_setConst(m, self.datas[int(i)])
+            # Derived constants (subtree masses etc.) follow the new mass. mj_setConst works
+            # from qpos0 on the data it is given, so it gets a scratch MjData: the robot's live
+            # state (mid-episode, or just after a reset) stays untouched.
+            mujoco.mj_setConst(m, mujoco.MjData(m))
 
     def base_mass(self) -> np.ndarray:
         return np.array([m.body_mass[self.base_id] for m in self.models])
