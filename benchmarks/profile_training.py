@@ -1,0 +1,71 @@
+"""Where a training iteration's time goes: the recipe's default configuration under cProfile.
+
+    python benchmarks/profile_training.py [--frames 3000] [--random-frames 1000]
+
+Runs ``recipes/bsac_freefloating.py`` (BSAC, delay 6, 4 envs, UTD 1, batch 256, 256x256
+networks) for ``--frames`` env steps, of which the first ``--random-frames`` are random
+(no updates), with evaluation and checkpoints pushed out of the window, and prints a
+markdown table of the cumulative time of the parts of one iteration.
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import pstats
+import re
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+PARTS = [
+    ("gradient updates (BSACUpdater.update)", r"updater\.py:\d+\(update\)"),
+    ("  losses forward (BSACLoss._losses)", r"bsac\.py:\d+\(_losses\)"),
+    ("  backward", r"run_backward"),
+    ("  fused Adam + target update", r"updater\.py:\d+\(soft_update\)|adam\.py:\d+\(_fused_adam\)|optimizer\.py:\d+\(wrapper\)"),
+    ("replay sampling (ReplayBuffer.sample)", r"replay_buffers/base\.py:\d+\(sample\)"),
+    ("collection (Collector.rollout)", r"collectors/_single\.py:\d+\(rollout\)"),
+    ("  env step incl. delay transforms (TransformedEnv._step)", r"transforms/_base\.py:1\d{3}\(_step\)"),
+    ("    FreeFloatingSim.step (physics + state + reward)", r"_sim\.py:\d+\(step\)"),
+    ("      mj_step", r"mj_step"),
+    ("    ObservationDelay / ActionDelay / AugmentState", r"(observation_delay|action_delay|augment_state)\.py:\d+\(_step\)"),
+    ("replay writes (ReplayBuffer.extend)", r"replay_buffers/base\.py:\d+\(extend\)"),
+]
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--frames", type=int, default=3000)
+    p.add_argument("--random-frames", type=int, default=1000)
+    args = p.parse_args(argv)
+    sys.path.insert(0, str(ROOT / "recipes"))
+    import bsac_freefloating as recipe
+
+    out = tempfile.mkdtemp(prefix="profile_training_")
+    argv_ = ["--total-frames", str(args.frames), "--init-random-frames", str(args.random_frames),
+             "--eval-every", str(10 * args.frames), "--checkpoint-every", str(10 * args.frames),
+             "--final-eval-episodes", "2", "--out-dir", out]
+    prof = cProfile.Profile()
+    prof.enable()
+    recipe.main(argv_)
+    prof.disable()
+    stats = pstats.Stats(prof).stats
+    total = sum(v[2] for v in stats.values())
+    rows = []
+    for label, pattern in PARTS:
+        ct = 0.0
+        for (f, line, fn), (_, _, _, cum, _) in stats.items():
+            if re.search(pattern, f"{f}:{line}({fn})"):
+                ct += cum
+        rows.append((label, ct))
+    print(f"\n{args.frames} frames ({args.random_frames} random, then UTD 1), total profiled time {total:.1f} s\n")
+    print("| part | seconds | share |")
+    print("| --- | ---: | ---: |")
+    for label, ct in rows:
+        print(f"| {label} | {ct:.1f} | {100 * ct / total:.1f}% |")
+
+
+if __name__ == "__main__":
+    main()
