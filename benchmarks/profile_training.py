@@ -23,7 +23,7 @@ ROOT = Path(__file__).resolve().parents[1]
 PARTS = [
     ("gradient updates (BSACUpdater.update)", r"updater\.py:\d+\(update\)"),
     ("  losses forward (BSACLoss._losses)", r"bsac\.py:\d+\(_losses\)"),
-    ("  backward", r"run_backward"),
+    ("  backward", r"method 'run_backward'"),
     ("  fused Adam + target update", r"updater\.py:\d+\(soft_update\)|adam\.py:\d+\(_fused_adam\)|optimizer\.py:\d+\(wrapper\)"),
     ("replay sampling (ReplayBuffer.sample)", r"replay_buffers/base\.py:\d+\(sample\)"),
     ("collection (Collector.rollout)", r"collectors/_single\.py:\d+\(rollout\)"),
@@ -55,10 +55,12 @@ def main(argv=None):
     total = sum(v[2] for v in stats.values())
     rows = []
     for label, pattern in PARTS:
+        # The largest cumulative time among the matching entries: they lie on one call
+        # chain (a wrapper and what it wraps), so adding them up would count twice.
         ct = 0.0
         for (f, line, fn), (_, _, _, cum, _) in stats.items():
             if re.search(pattern, f"{f}:{line}({fn})"):
-                ct += cum
+                ct = max(ct, cum)
         rows.append((label, ct))
     print(f"\n{args.frames} frames ({args.random_frames} random, then UTD 1), total profiled time {total:.1f} s\n")
     print("| part | seconds | share |")
