@@ -30,7 +30,9 @@ PARTS = [
     ("  env step incl. delay transforms (TransformedEnv._step)", r"transforms/_base\.py:1\d{3}\(_step\)"),
     ("    FreeFloatingSim.step (physics + state + reward)", r"_sim\.py:\d+\(step\)"),
     ("      mj_step", r"mj_step"),
-    ("    ObservationDelay / ActionDelay / AugmentState", r"(observation_delay|action_delay|augment_state)\.py:\d+\(_step\)"),
+    ("    ObservationDelay._step", r"observation_delay\.py:\d+\(_step\)"),
+    ("    ActionDelay._step", r"action_delay\.py:\d+\(_step\)"),
+    ("    AugmentState._step", r"augment_state\.py:\d+\(_step\)"),
     ("replay writes (ReplayBuffer.extend)", r"replay_buffers/base\.py:\d+\(extend\)"),
 ]
 
