@@ -228,14 +228,43 @@ def test_collision_penalty_only_with_obstacles():
     free = FreeFloatingSim(SimConfig(num_envs=1), seed=0)
     assert not free.collisions().any()
     # An obstacle placed on the end effector collides.
-    no_obs = FreeFloatingSim(SimConfig(num_envs=1, q_noise=0.0, qvel_noise=0.0), seed=0)
-    ee = no_obs.datas[0].site_xpos[no_obs.ee_site].copy()
-    sim = FreeFloatingSim(SimConfig(num_envs=1, obstacles=((*ee, 0.05),), q_noise=0.0, qvel_noise=0.0), seed=0)
+    fixed_target = dict(num_envs=1, q_noise=0.0, qvel_noise=0.0, target_half_range=(0.0, 0.0, 0.0))
+    no_obs = FreeFloatingSim(SimConfig(**fixed_target), seed=0)
+    offset = no_obs.datas[0].site_xpos[no_obs.ee_site] - no_obs.target_pos[0]
+    sim = FreeFloatingSim(SimConfig(**fixed_target, obstacles=((*offset, 0.05),)), seed=0)
     assert sim.collisions()[0]
     out = sim.step(np.zeros((1, 3)))
     assert out["collision"][0]
+    obs = out["observation"][0]
+    by_hand = -0.1 * (np.linalg.norm(obs[12:18]) + np.linalg.norm(obs[24:30])) - 1.0
+    assert out["r_constraint"][0] == pytest.approx(by_hand, abs=1e-9)
     out2 = no_obs.step(np.zeros((1, 3)))
-    assert out["r_constraint"][0] == pytest.approx(out2["r_constraint"][0] - 1.0, abs=1e-6)
+    assert not out2["collision"][0]
+    obs2 = out2["observation"][0]
+    assert out2["r_constraint"][0] == pytest.approx(-0.1 * (np.linalg.norm(obs2[12:18]) + np.linalg.norm(obs2[24:30])), abs=1e-9)
+
+
+def test_obstacles_are_solid_and_follow_the_target():
+    from torchrl_teleop.envs import DEFAULT_OBSTACLES
+
+    sim = FreeFloatingSim(SimConfig(num_envs=2, obstacles=DEFAULT_OBSTACLES), seed=0)
+    for i, d in enumerate(sim.datas):
+        for k, (dx, dy, dz, _) in enumerate(DEFAULT_OBSTACLES):
+            np.testing.assert_allclose(d.mocap_pos[1 + k], sim.target_pos[i] + (dx, dy, dz))
+    # Drive the end effector at the centre of an obstacle: it stops outside the sphere.
+    centre = sim.target_pos[0] + DEFAULT_OBSTACLES[0][:3]
+    sim.target_pos[:] = centre
+    closest = np.inf
+    for _ in range(150):
+        sim.step(scripted_action(sim))
+        closest = min(closest, np.linalg.norm(sim.datas[0].site_xpos[sim.ee_site] - centre))
+    assert closest > DEFAULT_OBSTACLES[0][3]
+    # Without obstacles the same controller reaches that point.
+    free = FreeFloatingSim(SimConfig(num_envs=1), seed=0)
+    free.target_pos[0] = centre
+    for _ in range(150):
+        free.step(scripted_action(free))
+    assert np.linalg.norm(free.datas[0].site_xpos[free.ee_site] - centre) < 0.01
 
 
 # ---------------------------------------------------------------- reproducibility, batching

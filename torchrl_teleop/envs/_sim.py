@@ -85,7 +85,7 @@ class SimConfig:
     target_half_range: tuple = (0.15, 0.15, 0.0)
     q_noise: float = math.pi / 6
     qvel_noise: float = 0.005
-    obstacles: tuple = ()  # ((x, y, z, radius), ...)
+    obstacles: tuple = ()  # ((dx, dy, dz, radius), ...): solid spheres placed relative to the target
     reward: RewardWeights = field(default_factory=RewardWeights)
 
     def validate(self):
@@ -109,7 +109,7 @@ class SimConfig:
             raise ValueError(f"target_half_range={self.target_half_range!r} must be non-negative")
         for o in self.obstacles:
             if len(o) != 4 or o[3] <= 0:
-                raise ValueError(f"obstacles entry {o!r} must be (x, y, z, radius) with radius > 0")
+                raise ValueError(f"obstacles entry {o!r} must be (dx, dy, dz, radius) with radius > 0")
 
 
 def _build_model(cfg: SimConfig) -> mujoco.MjModel:
@@ -122,15 +122,23 @@ def _build_model(cfg: SimConfig) -> mujoco.MjModel:
         "implicit": mujoco.mjtIntegrator.mjINT_IMPLICIT,
         "implicitfast": mujoco.mjtIntegrator.mjINT_IMPLICITFAST,
     }[cfg.integrator]
+    if cfg.obstacles:
+        # Obstacles are solid: the robot's geoms (contype 2) collide with them (conaffinity 2)
+        # but still not with each other (their conaffinity stays 0). The base and the arm
+        # can hit them; the target and the capture zone are drawn only.
+        for body in spec.body("base").find_all(mujoco.mjtObj.mjOBJ_BODY) + [spec.body("base")]:
+            for geom in body.geoms:
+                geom.contype = 2
+    # Mocap bodies: fixed in the world during an episode, moved with the target at reset.
     for i, (x, y, z, r) in enumerate(cfg.obstacles):
-        body = spec.worldbody.add_body(name=f"obstacle{i}", pos=[x, y, z])
+        body = spec.worldbody.add_body(name=f"obstacle{i}", pos=[x, y, z], mocap=True)
         body.add_geom(
             name=f"obstacle{i}",
             type=mujoco.mjtGeom.mjGEOM_SPHERE,
             size=[r, 0, 0],
             rgba=[0.85, 0.2, 0.2, 0.6],
             contype=0,
-            conaffinity=0,
+            conaffinity=2,
         )
     return spec.compile()
 
@@ -212,6 +220,8 @@ class FreeFloatingSim:
             tgt = center + self.rng.uniform(-1.0, 1.0, 3) * half if target_pos is None else np.asarray(target_pos)[i]
             self.target_pos[i] = tgt
             d.mocap_pos[0] = tgt
+            for k, (dx, dy, dz, _) in enumerate(cfg.obstacles):
+                d.mocap_pos[1 + k] = tgt + (dx, dy, dz)
             mujoco.mj_forward(m, d)
             self.prev_action[i] = 0.0
             self.steps[i] = 0

@@ -12,8 +12,11 @@ from torchrl.envs import EnvBase
 
 from ._sim import MODES, N_JOINTS, OBS_DIM, FreeFloatingSim, RewardWeights, SimConfig
 
-#: Default obstacle layout of the obstacle task (Fig. 8): two spheres beside the target region.
-DEFAULT_OBSTACLES = ((-0.45, -0.62, 1.0, 0.06), (-0.08, -0.90, 1.0, 0.06))
+#: The obstacle task (Fig. 8): two solid spheres (radius 0.05 m) on either side of the
+#: approach to the target, 0.11 m to each side and 0.09 m towards the base, placed relative to
+#: the target at every reset. The gap between them (0.12 m) lets the end effector through,
+#: but an arm that ignores them collides.
+DEFAULT_OBSTACLES = ((-0.11, 0.09, 0.0, 0.05), (0.11, 0.09, 0.0, 0.05))
 
 _INFO_KEYS = ("distance", "r_task", "r_constraint", "r_terminal")
 _FLAG_KEYS = ("success", "collision")
@@ -44,7 +47,9 @@ class FreeFloatingEnv(EnvBase):
         q_noise, qvel_noise: reset noise of the joint angles (U(-pi/6, pi/6) about
             q0 = 0) and velocities (U(-0.005, 0.005)).
         obstacles: ``True`` for the two spheres of the obstacle task, or a sequence of
-            ``(x, y, z, radius)``; collisions are flagged and penalised by ``C_obs``.
+            ``(dx, dy, dz, radius)`` relative to the target. They are solid (the robot's
+            geoms collide with them, not with each other); contacts are flagged in
+            ``"collision"`` and penalised by ``C_obs`` per step.
         seed: seed of the reset distribution.
         device: torch device of the output tensors (physics run on the CPU).
 
