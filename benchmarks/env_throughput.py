@@ -62,14 +62,15 @@ def contenders():
 
         from torchrl_teleop.transforms import ActionDelay, AugmentState, ObservationDelay
 
-        def delayed(n):
+        def delayed(n, threads=1):
             return lambda: TransformedEnv(
-                FreeFloatingEnv(num_envs=n, seed=0),
+                FreeFloatingEnv(num_envs=n, seed=0, physics_threads=threads),
                 Compose(ObservationDelay(3), ActionDelay(3), AugmentState()),
             )
 
         out["+ delay stack (d_o=d_a=3), 1 env"] = delayed(None)
         out["+ delay stack (d_o=d_a=3), num_envs=16"] = delayed(16)
+        out["+ delay stack (d_o=d_a=3), num_envs=16, physics_threads=2"] = delayed(16, 2)
     except ImportError:
         pass
     return out

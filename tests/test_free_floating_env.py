@@ -315,6 +315,16 @@ def test_batched_equals_single_physics():
     np.testing.assert_allclose(ob, os_, atol=1e-12)
 
 
+def test_threaded_physics_equals_serial():
+    a = FreeFloatingSim(SimConfig(num_envs=6), seed=2)
+    b = FreeFloatingSim(SimConfig(num_envs=6, physics_threads=3), seed=2)
+    rng = np.random.default_rng(0)
+    for _ in range(10):
+        act = rng.uniform(-0.5, 0.5, (6, 3))
+        oa, ob = a.step(act)["observation"], b.step(act)["observation"]
+    np.testing.assert_array_equal(oa, ob)
+
+
 # ---------------------------------------------------------------- physical parameters
 def test_set_base_mass_scales_inertia():
     env = FreeFloatingEnv(num_envs=2)
@@ -362,6 +372,7 @@ def test_lighter_base_moves_more():
         (dict(num_envs=0), "num_envs"),
         (dict(num_envs=2.5), "num_envs"),
         (dict(frame_skip=0), "frame_skip"),
+        (dict(physics_threads=0), "physics_threads"),
         (dict(timestep=-0.1), "timestep"),
         (dict(integrator="rk45"), "integrator"),
         (dict(max_episode_steps=0), "max_episode_steps"),

@@ -86,6 +86,7 @@ class SimConfig:
     q_noise: float = math.pi / 6
     qvel_noise: float = 0.005
     obstacles: tuple = ()  # ((dx, dy, dz, radius), ...): solid spheres placed relative to the target
+    physics_threads: int = 1  # threads stepping the robots (mj_step releases the GIL)
     reward: RewardWeights = field(default_factory=RewardWeights)
 
     def validate(self):
@@ -93,6 +94,8 @@ class SimConfig:
         _check_choice("integrator", self.integrator, ("RK4", "Euler", "implicit", "implicitfast"))
         if not (isinstance(self.num_envs, int) and self.num_envs >= 1):
             raise ValueError(f"num_envs={self.num_envs!r} must be an integer >= 1")
+        if not (isinstance(self.physics_threads, int) and self.physics_threads >= 1):
+            raise ValueError(f"physics_threads={self.physics_threads!r} must be an integer >= 1")
         if not (isinstance(self.frame_skip, int) and self.frame_skip >= 1):
             raise ValueError(f"frame_skip={self.frame_skip!r} must be an integer >= 1")
         if not (isinstance(self.max_episode_steps, int) and self.max_episode_steps >= 1):
@@ -196,6 +199,11 @@ class FreeFloatingSim:
         self._q, self._qd = np.zeros((self.n, N_JOINTS)), np.zeros((self.n, N_JOINTS))
         self._ee_pos, self._ee_mat, self._ee_vel = np.zeros((self.n, 3)), np.zeros((self.n, 9)), np.zeros((self.n, 6))
         self._b_pos, self._b_mat, self._b_vel = np.zeros((self.n, 3)), np.zeros((self.n, 9)), np.zeros((self.n, 6))
+        self._pool = None
+        if cfg.physics_threads > 1:
+            from concurrent.futures import ThreadPoolExecutor
+
+            self._pool = ThreadPoolExecutor(cfg.physics_threads, thread_name_prefix="freefloating-physics")
         self.rng = np.random.default_rng(seed)
         self.reset()
         # The first reset() after construction draws from the fresh seed, like
@@ -235,11 +243,12 @@ class FreeFloatingSim:
         """
         action = np.clip(np.asarray(action, dtype=np.float64).reshape(self.n, N_JOINTS), self.ctrl_low, self.ctrl_high)
         idx = range(self.n) if mask is None else np.flatnonzero(mask)
-        fs = self.cfg.frame_skip
-        for i in idx:
-            d = self.datas[i]
-            d.ctrl[:] = action[i]
-            mujoco.mj_step(self.models[i], d, fs)
+        if self._pool is not None and len(idx) >= 2 * self.cfg.physics_threads:
+            # Robots are independent: chunks of them step in parallel threads.
+            chunks = np.array_split(np.asarray(idx), self.cfg.physics_threads)
+            list(self._pool.map(lambda c: self._physics(c, action), chunks))
+        else:
+            self._physics(idx, action)
         self.steps[list(idx)] += 1
         obs = self.observe()
         out = self.reward(obs, action)
@@ -248,6 +257,14 @@ class FreeFloatingSim:
         out["truncated"] = (self.steps >= self.cfg.max_episode_steps) & ~out["success"]
         out["terminated"] = out["success"].copy()
         return out
+
+    def _physics(self, idx, action):
+        fs = self.cfg.frame_skip
+        models, datas = self.models, self.datas
+        for i in idx:
+            d = datas[i]
+            d.ctrl[:] = action[i]
+            mujoco.mj_step(models[i], d, fs)
 
     def observe(self) -> np.ndarray:
         """The state batch (num_envs, obs_dim). One pass over the robots copies the raw

@@ -50,6 +50,8 @@ class FreeFloatingEnv(EnvBase):
             ``(dx, dy, dz, radius)`` relative to the target. They are solid (the robot's
             geoms collide with them, not with each other); contacts are flagged in
             ``"collision"`` and penalised by ``C_obs`` per step.
+        physics_threads: threads that step the robots of a batch in parallel (MuJoCo
+            releases the GIL while it steps); 1 steps them in the calling thread.
         seed: seed of the reset distribution.
         device: torch device of the output tensors (physics run on the CPU).
 
@@ -95,6 +97,7 @@ class FreeFloatingEnv(EnvBase):
         q_noise: float = math.pi / 6,
         qvel_noise: float = 0.005,
         obstacles=False,
+        physics_threads: int = 1,
         seed: int | None = None,
         device="cpu",
     ):
@@ -122,6 +125,7 @@ class FreeFloatingEnv(EnvBase):
             q_noise=q_noise,
             qvel_noise=qvel_noise,
             obstacles=tuple(tuple(o) for o in obstacles),
+            physics_threads=physics_threads,
             reward=RewardWeights(w1, w2, w3, w4, C, C_obs),
         )
         self.cfg.validate()
@@ -256,6 +260,9 @@ class FreeFloatingEnv(EnvBase):
         return self._renderer.render().copy()
 
     def close(self, *, raise_if_closed: bool = True):
+        if self.sim._pool is not None:
+            self.sim._pool.shutdown(wait=True)
+            self.sim._pool = None
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
