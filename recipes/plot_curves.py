@@ -1,5 +1,8 @@
 """Learning curves of one or more runs (their metrics.csv) as one PNG.
 
+Dotted lines: the training's own 20-episode evaluations; solid lines with circles: the
+held-out re-evaluation of every snapshot (snapshot_eval.csv, when present).
+
     python recipes/plot_curves.py runs/bsac-d6-s0 runs/sacas-d6-s0 runs/mapping-d6-s0 runs/sac-d6-s0 \
         --out results/learning_curves_d6.png
 """
@@ -33,8 +36,8 @@ def main(argv=None):
     p.add_argument("--title", default="FreeFloating, constant delay 6 (d_o = d_a = 3)")
     args = p.parse_args(argv)
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
-    panels = (("eval_success", "deterministic eval success rate"), ("eval_return", "deterministic eval return"),
-              ("eval_steps", "deterministic eval steps to capture"))
+    panels = (("eval_success", "success rate (deterministic policy)"), ("eval_return", "return (20 eval episodes)"),
+              ("eval_steps", "steps per episode (250 = failure)"))
     for run in args.runs:
         rows, cfg = read_run(run)
         if not rows:
@@ -42,6 +45,17 @@ def main(argv=None):
         label = cfg.get("algorithm", run.name)
         label = {"bsac": "BSAC", "sacas": "SACAS", "mapping": "Mapping", "sac": "SAC (delay-free)"}.get(label, label)
         x = [int(r["frames"]) / 1000 for r in rows]
+        snap = run / "snapshot_eval.csv"
+        if snap.exists():
+            # Held-out re-evaluation of every snapshot (recipes/evaluate_snapshots.py).
+            srows = list(csv.DictReader(open(snap)))
+            sx = [int(r["frames"]) / 1000 for r in srows]
+            line, = axes[0].plot(sx, [float(r["success_rate"]) for r in srows], marker="o",
+                                 label=f"{label} ({srows[0]['episodes']} held-out episodes)")
+            axes[0].plot(x, [float(r["eval_success"]) for r in rows], ls=":", color=line.get_color(), alpha=0.6)
+            axes[2].plot(sx, [float(r["steps_mean"]) for r in srows], marker="o", color=line.get_color(), label=label)
+            axes[1].plot(x, [float(r["eval_return"]) for r in rows], marker=".", color=line.get_color(), label=label)
+            continue
         for ax, (key, _) in zip(axes, panels):
             ax.plot(x, [float(r[key]) for r in rows], marker=".", label=label)
     for ax, (_, title) in zip(axes, panels):
