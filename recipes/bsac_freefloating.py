@@ -207,7 +207,8 @@ def run_evaluate(args) -> dict:
         env_kwargs["obstacles"] = bool(args.obstacles)
     res = evaluate(actor, delay, meta["algorithm"], episodes=args.episodes, seed=seed, env_kwargs=env_kwargs)
     res.update(policy=str(args.evaluate), algorithm=meta["algorithm"], delay=asdict(delay), wall_s=time.time() - t0)
-    print(f"policy {args.evaluate} ({meta['algorithm']}), {delay.describe()}, {args.episodes} episodes, seed {seed}")
+    link = "no delay (delay-free SAC)" if meta["algorithm"] == "sac" else delay.describe()
+    print(f"policy {args.evaluate} ({meta['algorithm']}), {link}, {args.episodes} episodes, seed {seed}")
     print(f"success rate {res['success_rate']:.2f} (+/- {res['success_rate_stderr']:.2f} s.e.), "
           f"average steps {res['steps_mean']:.2f} +/- {res['steps_std']:.2f}"
           + (f", collision rate {res['collision_rate']:.2f}" if env_kwargs.get("obstacles") else ""))

@@ -68,7 +68,7 @@ def main(argv=None):
         steps, minutes = training_info(run, meta.get("frames"))
         cmd = f"`python recipes/bsac_freefloating.py --evaluate {pol} --episodes {args.episodes} --seed {args.seed}`"
         lines.append(
-            f"| {NAMES.get(meta['algorithm'], meta['algorithm'])} | `{pol}` | {delay.describe()} | {meta.get('seed', '?')} | "
+            f"| {NAMES.get(meta['algorithm'], meta['algorithm'])} | `{pol}` | {'none (delay-free)' if meta['algorithm'] == 'sac' else delay.describe()} | {meta.get('seed', '?')} | "
             f"{steps:,} | {'' if minutes is None else f'{minutes:.1f} min'} | {res['success_rate']:.2f} | "
             f"{res['steps_mean']:.1f} +/- {res['steps_std']:.1f} | {PAPER.get(meta['algorithm'], '')} | {cmd} |"
         )
