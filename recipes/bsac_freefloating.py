@@ -12,8 +12,8 @@ training loop with periodic deterministic evaluation, checkpoints, final policy.
 
 A run writes into ``--out-dir`` (default ``runs/<algorithm>-d<delay>-s<seed>``):
 ``metrics.csv`` (always), ``checkpoint.pt`` (atomic, every ``--checkpoint-every``
-frames), ``policy.pt`` (the latest policy, small), ``snapshots/policy_<frames>.pt`` (the
-policy at every evaluation), ``eval.json`` (the final 100-episode evaluation) and
+frames), ``policy.pt`` (the latest policy, small), ``policy_best.pt`` (the best periodic
+evaluation so far), ``snapshots/policy_<frames>.pt`` (the policy at every evaluation), ``eval.json`` (the final 100-episode evaluation) and
 ``config.json``.
 """
 
@@ -57,7 +57,7 @@ class Config:
     initial: str = "zeros"
     obstacles: int = 0  # 1: the obstacle task (two spheres near the target, collision penalty C_obs)
     seed: int = 0
-    total_frames: int = 150_000
+    total_frames: int = 100_000
     num_envs: int = 4
     frames_per_batch: int = 100
     init_random_frames: int = 5_000
@@ -291,10 +291,18 @@ def train(cfg: Config, resume: bool) -> dict:
         atomic_torch_save({"loss": loss.state_dict(), "optimizer": updater.optimizer.state_dict(), "frames": frames,
                            "updates": updates, "elapsed": elapsed, "buffer": buf, "torch_rng": torch.get_rng_state()}, ckpt_path)
 
-    def export_policy(snapshot=False):
+    # On resume, the best so far comes from the logged evaluations.
+    best = {"success": max((float(r["eval_success"]) for r in logger.rows if r.get("eval_success")), default=-1.0)}
+
+    def export_policy(snapshot=False, eval_success=None):
         # policy.pt is always the latest; snapshots/policy_<frames>.pt keep every evaluated
-        # policy (a few hundred kB each) so that any point of the learning curve can be re-evaluated.
+        # policy (a few hundred kB each) so that any point of the learning curve can be
+        # re-evaluated; policy_best.pt is the one with the best periodic evaluation so far
+        # (SAC-family success rates fluctuate between evaluations).
         paths = [out / "policy.pt"] + ([out / "snapshots" / f"policy_{frames:08d}.pt"] if snapshot else [])
+        if eval_success is not None and eval_success >= best["success"]:
+            best["success"] = eval_success
+            paths.append(out / "policy_best.pt")
         for path in paths:
             save_policy(path, actor.cpu() if device.type != "cpu" else actor, algorithm=cfg.algorithm,
                         delay=delay, hidden=hidden, in_dim=in_dim, extra={"frames": frames, "seed": cfg.seed, "env_kwargs": env_kwargs})
@@ -362,7 +370,7 @@ def train(cfg: Config, resume: bool) -> dict:
             tqdm.write(f"[{frames:>7} frames | {elapsed / 60:5.1f} min] eval success {ev['success_rate']:.2f}, "
                        f"steps {ev['steps_mean']:.1f}, return {ev['return_mean']:.1f}, alpha {row.get('alpha', float('nan')):.3g}",
                        file=sys.stdout)
-            export_policy(snapshot=True)
+            export_policy(snapshot=True, eval_success=ev["success_rate"])
         if frames >= next_ckpt or frames >= cfg.total_frames:
             next_ckpt += cfg.checkpoint_every
             elapsed = time.time() - t_start

@@ -41,6 +41,8 @@ def test_recipe_trains_resumes_and_evaluates(tmp_path, algorithm, capsys):
     # 5 batches of 50 frames at UTD 1.
     assert ckpt["updates"] == 250
     assert json.loads((out / "eval.json").read_text())["frames"] == 300
+    assert (out / "policy_best.pt").exists()
+    assert sorted(p.name for p in (out / "snapshots").glob("*.pt")) == ["policy_00000150.pt", "policy_00000300.pt"]
 
     # Resume: continues from the checkpoint (frames, updates, buffer, metrics), not from zero.
     final2 = recipe.main(["--resume", str(out), "--total-frames", "400"])
