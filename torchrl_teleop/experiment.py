@@ -9,8 +9,8 @@ Example:
     >>> env = make_env("bsac", DelayConfig(delay=6), num_envs=4, seed=0)
     >>> actor = make_actor("augmented", env.observation_spec["augmented"].shape[-1], env.action_spec, hidden=(32, 32))
     >>> result = evaluate(actor, DelayConfig(delay=6), "bsac", episodes=4, seed=0, max_steps=20)
-    >>> sorted(result)[:3]
-    ['episodes', 'seed', 'steps_mean']
+    >>> sorted(result)[:4]
+    ['collision_rate', 'episodes', 'return_mean', 'seed']
 """
 
 from __future__ import annotations

@@ -1,0 +1,16 @@
+"""The runnable examples in the env and experiment docstrings run and print what they say."""
+
+import doctest
+
+import pytest
+
+import torchrl_teleop.envs.free_floating
+import torchrl_teleop.envs.gym
+import torchrl_teleop.experiment
+
+
+@pytest.mark.parametrize("module", [torchrl_teleop.envs.free_floating, torchrl_teleop.envs.gym, torchrl_teleop.experiment])
+def test_docstring_examples(module):
+    result = doctest.testmod(module, optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)
+    assert result.attempted > 0
+    assert result.failed == 0
