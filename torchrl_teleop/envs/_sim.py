@@ -100,6 +100,9 @@ class SimConfig:
             raise ValueError(f"frame_skip={self.frame_skip!r} must be an integer >= 1")
         if not (isinstance(self.max_episode_steps, int) and self.max_episode_steps >= 1):
             raise ValueError(f"max_episode_steps={self.max_episode_steps!r} must be an integer >= 1")
+        for name, val in vars(self.reward).items():
+            if isinstance(val, bool) or not (isinstance(val, (int, float)) and math.isfinite(val)):
+                raise ValueError(f"{name}={val!r} must be a finite number")
         _check_positive("timestep", self.timestep)
         _check_positive("success_threshold", self.success_threshold)
         _check_positive("q_noise", self.q_noise, strict=False)

@@ -10,7 +10,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
-from ._sim import MODES, N_JOINTS, OBS_DIM, FreeFloatingSim, RewardWeights, SimConfig
+from ._sim import N_JOINTS, OBS_DIM, FreeFloatingSim, RewardWeights, SimConfig
 
 #: The obstacle task (Fig. 8): two solid spheres (radius 0.05 m) on either side of the
 #: approach to the target, 0.11 m to each side and 0.09 m towards the base, placed relative to
@@ -101,13 +101,8 @@ class FreeFloatingEnv(EnvBase):
         seed: int | None = None,
         device="cpu",
     ):
-        if mode not in MODES:
-            raise ValueError(f"mode={mode!r} is not supported; allowed values: {list(MODES)}")
         if num_envs is not None and not (isinstance(num_envs, int) and not isinstance(num_envs, bool) and num_envs >= 1):
             raise ValueError(f"num_envs={num_envs!r} must be None or an integer >= 1")
-        for name, val in dict(w1=w1, w2=w2, w3=w3, w4=w4, C=C, C_obs=C_obs).items():
-            if not (isinstance(val, (int, float)) and math.isfinite(val)):
-                raise ValueError(f"{name}={val!r} must be a finite number")
         if obstacles is True:
             obstacles = DEFAULT_OBSTACLES
         elif obstacles is False or obstacles is None:
@@ -128,7 +123,7 @@ class FreeFloatingEnv(EnvBase):
             physics_threads=physics_threads,
             reward=RewardWeights(w1, w2, w3, w4, C, C_obs),
         )
-        self.cfg.validate()
+        self.cfg.validate()  # every argument is checked before the models are built
         batch_size = torch.Size([]) if num_envs is None else torch.Size([num_envs])
         super().__init__(device=device, batch_size=batch_size)
         self.mode = mode
