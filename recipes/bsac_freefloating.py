@@ -56,6 +56,7 @@ class Config:
     action_jitter: int = 0
     initial: str = "zeros"
     obstacles: int = 0  # 1: the obstacle task (two spheres near the target, collision penalty C_obs)
+    c_obs: float = -1.0  # collision penalty per contact step (Eq. 9); acts only with --obstacles 1
     seed: int = 0
     total_frames: int = 100_000
     num_envs: int = 4
@@ -92,6 +93,8 @@ class Config:
             raise ValueError(f"--frames-per-batch ({self.frames_per_batch}) must be a multiple of --num-envs ({self.num_envs})")
         if self.obstacles not in (0, 1):
             raise ValueError(f"--obstacles must be 0 or 1, got {self.obstacles}")
+        if self.c_obs > 0:
+            raise ValueError(f"--c-obs is a penalty and must be <= 0, got {self.c_obs}")
         if self.utd <= 0:
             raise ValueError(f"--utd must be > 0, got {self.utd}")
         self.delay_config()  # validates the delay arguments
@@ -238,7 +241,7 @@ def train(cfg: Config, resume: bool) -> dict:
     delay = cfg.delay_config()
     # On resume the env seed moves on, so resumed episodes are fresh draws.
     env_seed = cfg.seed + (0 if ckpt is None else 1_000_003 * (ckpt["frames"] // cfg.frames_per_batch + 1))
-    env_kwargs = {"obstacles": True} if cfg.obstacles else {}
+    env_kwargs = {"obstacles": True, "C_obs": cfg.c_obs} if cfg.obstacles else {}
     env = make_env(cfg.algorithm, delay, num_envs=cfg.num_envs, seed=env_seed, env_kwargs=env_kwargs)
 
     # ---------------------------------------------------------------- networks and loss

@@ -76,9 +76,21 @@ def test_recipe_trains_resumes_and_evaluates(tmp_path, algorithm, capsys):
         (["--delay", "-1"], "delay"),
         (["--delay", "4", "--obs-delay", "5"], "obs_delay"),
         (["--device", "tpu"], "--device"),
+        (["--obstacles", "1", "--c-obs", "5"], "--c-obs"),
     ],
 )
 def test_recipe_rejects_bad_flags(argv, name, tmp_path):
     recipe = _recipe()
     with pytest.raises(ValueError, match=name):
         recipe.main([*argv, "--out-dir", str(tmp_path / "x"), "--total-frames", "10"])
+
+
+def test_recipe_obstacle_task_uses_c_obs(tmp_path):
+    """--c-obs reaches the training env's reward and is stored with the policy."""
+    recipe = _recipe()
+    out = tmp_path / "obs"
+    recipe.main(["--obstacles", "1", "--c-obs", "-7", "--total-frames", "150", "--out-dir", str(out), *SMALL])
+    from torchrl_teleop.experiment import load_policy
+
+    _, loaded = load_policy(out / "policy.pt")
+    assert loaded["env_kwargs"] == {"obstacles": True, "C_obs": -7.0}
