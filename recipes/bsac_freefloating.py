@@ -368,6 +368,8 @@ def train(cfg: Config, resume: bool) -> dict:
                    "ups": last.get("ups", float("nan")), "train_return": float(np.mean(ep_returns[-20:])) if ep_returns else float("nan"),
                    "train_success": float(np.mean(ep_success[-20:])) if ep_success else float("nan"),
                    "eval_success": ev["success_rate"], "eval_steps": ev["steps_mean"], "eval_return": ev["return_mean"]}
+            if cfg.obstacles:
+                row["eval_collision"] = ev["collision_rate"]  # episodes with any contact
             row.update({k: float(v) for k, v in metrics.items()})
             logger.log(row)
             tqdm.write(f"[{frames:>7} frames | {elapsed / 60:5.1f} min] eval success {ev['success_rate']:.2f}, "

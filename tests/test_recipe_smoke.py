@@ -92,5 +92,7 @@ def test_recipe_obstacle_task_uses_c_obs(tmp_path):
     recipe.main(["--obstacles", "1", "--c-obs", "-7", "--total-frames", "150", "--out-dir", str(out), *SMALL])
     from torchrl_teleop.experiment import load_policy
 
+    rows = list(csv.DictReader(open(out / "metrics.csv")))
+    assert 0.0 <= float(rows[-1]["eval_collision"]) <= 1.0
     _, loaded = load_policy(out / "policy.pt")
     assert loaded["env_kwargs"] == {"obstacles": True, "C_obs": -7.0}
