@@ -2,6 +2,7 @@
 
     MUJOCO_GL=egl python recipes/render_rollout.py --scripted --out docs/scripted.gif
     MUJOCO_GL=egl python recipes/render_rollout.py --policy results/bsac_d6_policy.pt --seed 3 --out docs/bsac_d6.gif
+    MUJOCO_GL=egl python recipes/render_rollout.py --policy results/bsac_d6_policy.pt --obstacles 1 --out /tmp/transfer.gif
 
 With ``--policy`` the policy acts under the delay configuration stored in its file; the
 frames show the robot (true state), the caption the step, the distance and what the agent
@@ -45,12 +46,14 @@ def main(argv=None):
     p.add_argument("--steps", type=int, default=250)
     p.add_argument("--size", type=int, default=320)
     p.add_argument("--every", type=int, default=2, help="keep one frame in EVERY control steps")
+    p.add_argument("--obstacles", type=int, choices=(0, 1), default=None,
+                   help="1: the obstacle task's spheres (default: as the policy was trained)")
     p.add_argument("--out", required=True)
     args = p.parse_args(argv)
 
     frames = []
     if args.scripted:
-        env = FreeFloatingEnv(seed=args.seed)
+        env = FreeFloatingEnv(seed=args.seed, obstacles=bool(args.obstacles))
         env.reset()
         for t in range(args.steps):
             a = torch.as_tensor(scripted_action(env.sim)[0], dtype=torch.float32)
@@ -66,7 +69,10 @@ def main(argv=None):
     else:
         actor, meta = load_policy(args.policy)
         delay = DelayConfig(**meta["delay"])
-        env = make_env(meta["algorithm"], delay, num_envs=None, seed=args.seed)
+        env_kwargs = dict(meta.get("env_kwargs") or {})
+        if args.obstacles is not None:
+            env_kwargs["obstacles"] = bool(args.obstacles)
+        env = make_env(meta["algorithm"], delay, num_envs=None, seed=args.seed, env_kwargs=env_kwargs)
         base = env.base_env
         td = env.reset()
         torch.manual_seed(args.seed)

@@ -231,7 +231,7 @@ def test_collision_penalty_only_with_obstacles():
     fixed_target = dict(num_envs=1, q_noise=0.0, qvel_noise=0.0, target_half_range=(0.0, 0.0, 0.0))
     no_obs = FreeFloatingSim(SimConfig(**fixed_target), seed=0)
     offset = no_obs.datas[0].site_xpos[no_obs.ee_site] - no_obs.target_pos[0]
-    sim = FreeFloatingSim(SimConfig(**fixed_target, obstacles=((*offset, 0.05),)), seed=0)
+    sim = FreeFloatingSim(SimConfig(**fixed_target, obstacles=((*offset, 0.05),), obstacle_clearance=None), seed=0)
     assert sim.collisions()[0]
     out = sim.step(np.zeros((1, 3)))
     assert out["collision"][0]
@@ -265,6 +265,39 @@ def test_obstacles_are_solid_and_follow_the_target():
     for _ in range(150):
         free.step(scripted_action(free))
     assert np.linalg.norm(free.datas[0].site_xpos[free.ee_site] - centre) < 0.01
+
+
+def test_no_episode_starts_in_contact_with_the_obstacles():
+    from torchrl_teleop.envs import DEFAULT_OBSTACLES
+
+    # Without the clearance check some initial states put a sphere inside the arm ...
+    loose = FreeFloatingSim(SimConfig(num_envs=64, obstacles=DEFAULT_OBSTACLES, obstacle_clearance=None), seed=3)
+    assert loose.collisions().any()
+    # ... with it (the default, 0.02 m) none does, at full and at partial resets.
+    env = FreeFloatingEnv(num_envs=64, obstacles=True, seed=3)
+    for mask in (None, np.arange(64) % 3 == 0, None):
+        if mask is None:
+            env.reset()
+        else:
+            env.sim.reset(mask)
+        gaps = np.array([env.sim.obstacle_gap(i) for i in range(64)])
+        assert (gaps >= 0.02).all() and not env.sim.collisions().any()
+        for i, d in enumerate(env.sim.datas):  # the spheres still sit where the layout puts them
+            for k, (dx, dy, dz, _) in enumerate(DEFAULT_OBSTACLES):
+                np.testing.assert_allclose(d.mocap_pos[1 + k], env.sim.target_pos[i] + (dx, dy, dz))
+    # The targets are still spread over the target region (not collapsed to a corner).
+    tp = env.sim.target_pos
+    assert np.ptp(tp[:, 0]) > 0.15 and np.ptp(tp[:, 1]) > 0.15
+    # Without obstacles nothing is redrawn: the same seed gives the same initial states.
+    a = FreeFloatingSim(SimConfig(num_envs=4), seed=5)
+    b = FreeFloatingSim(SimConfig(num_envs=4, obstacle_clearance=None), seed=5)
+    np.testing.assert_array_equal(a.target_pos, b.target_pos)
+
+
+def test_unsatisfiable_obstacle_clearance_is_a_clear_error():
+    # A sphere of radius 0.6 m around the target always reaches the arm.
+    with pytest.raises(RuntimeError, match="obstacle_clearance"):
+        FreeFloatingEnv(obstacles=[(0.0, 0.0, 0.0, 0.6)])
 
 
 # ---------------------------------------------------------------- reproducibility, batching
@@ -381,6 +414,8 @@ def test_lighter_base_moves_more():
         (dict(target_half_range=(0.1, -0.1, 0)), "target_half_range"),
         (dict(q_noise=-1.0), "q_noise"),
         (dict(obstacles=[(0, 0, 1)]), "obstacles"),
+        (dict(obstacles=True, obstacle_clearance=-0.01), "obstacle_clearance"),
+        (dict(obstacles=True, obstacle_clearance=float("inf")), "obstacle_clearance"),
     ],
 )
 def test_bad_arguments(kwargs, name):

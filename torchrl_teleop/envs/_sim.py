@@ -86,6 +86,10 @@ class SimConfig:
     q_noise: float = math.pi / 6
     qvel_noise: float = 0.005
     obstacles: tuple = ()  # ((dx, dy, dz, radius), ...): solid spheres placed relative to the target
+    # Smallest gap (m) between the robot and any obstacle at reset: an initial state
+    # (joint angles, velocities, target) whose spheres would touch the robot is redrawn.
+    # None: no check.
+    obstacle_clearance: float | None = 0.02
     physics_threads: int = 1  # threads stepping the robots (mj_step releases the GIL)
     reward: RewardWeights = field(default_factory=RewardWeights)
 
@@ -116,6 +120,10 @@ class SimConfig:
         for o in self.obstacles:
             if len(o) != 4 or o[3] <= 0:
                 raise ValueError(f"obstacles entry {o!r} must be (dx, dy, dz, radius) with radius > 0")
+        if self.obstacle_clearance is not None:
+            c = self.obstacle_clearance
+            if isinstance(c, bool) or not (isinstance(c, (int, float)) and math.isfinite(c) and c >= 0):
+                raise ValueError(f"obstacle_clearance={c!r} must be None or a finite number >= 0")
 
 
 def _build_model(cfg: SimConfig) -> mujoco.MjModel:
@@ -223,17 +231,26 @@ class FreeFloatingSim:
         cfg = self.cfg
         center = np.asarray(cfg.target_center)
         half = np.asarray(cfg.target_half_range)
+        redraw = bool(cfg.obstacles) and cfg.obstacle_clearance is not None and target_pos is None
         for i in idx:
             m, d = self.models[i], self.datas[i]
-            mujoco.mj_resetData(m, d)
-            d.qpos[self.joint_qpos] += self.rng.uniform(-cfg.q_noise, cfg.q_noise, N_JOINTS)
-            d.qvel[self.joint_qvel] = self.rng.uniform(-cfg.qvel_noise, cfg.qvel_noise, N_JOINTS)
-            tgt = center + self.rng.uniform(-1.0, 1.0, 3) * half if target_pos is None else np.asarray(target_pos)[i]
-            self.target_pos[i] = tgt
-            d.mocap_pos[0] = tgt
-            for k, (dx, dy, dz, _) in enumerate(cfg.obstacles):
-                d.mocap_pos[1 + k] = tgt + (dx, dy, dz)
-            mujoco.mj_forward(m, d)
+            for _ in range(self.MAX_TARGET_DRAWS):
+                mujoco.mj_resetData(m, d)
+                d.qpos[self.joint_qpos] += self.rng.uniform(-cfg.q_noise, cfg.q_noise, N_JOINTS)
+                d.qvel[self.joint_qvel] = self.rng.uniform(-cfg.qvel_noise, cfg.qvel_noise, N_JOINTS)
+                tgt = center + self.rng.uniform(-1.0, 1.0, 3) * half if target_pos is None else np.asarray(target_pos)[i]
+                self.target_pos[i] = tgt
+                d.mocap_pos[0] = tgt
+                for k, (dx, dy, dz, _) in enumerate(cfg.obstacles):
+                    d.mocap_pos[1 + k] = tgt + (dx, dy, dz)
+                mujoco.mj_forward(m, d)
+                if not redraw or self.obstacle_gap(i) >= cfg.obstacle_clearance:
+                    break
+            else:
+                raise RuntimeError(
+                    f"no initial state (joint noise q_noise, target in target_center +/- target_half_range) leaves obstacle_clearance="
+                    f"{cfg.obstacle_clearance} m between the obstacles and the robot after {self.MAX_TARGET_DRAWS} "
+                    "draws; move the obstacles, widen the target range, or pass obstacle_clearance=None")
             self.prev_action[i] = 0.0
             self.steps[i] = 0
         return self.observe()
@@ -295,6 +312,18 @@ class FreeFloatingSim:
         dist = np.linalg.norm(ee_pos - self.target_pos, axis=-1, keepdims=True)
         parts += [self.target_pos, np.zeros((n, 3)), dist]
         return np.concatenate(parts, axis=-1)
+
+    #: Initial-state draws per reset before the obstacle clearance is declared unsatisfiable.
+    MAX_TARGET_DRAWS = 1000
+
+    def obstacle_gap(self, i: int) -> float:
+        """Smallest distance (m) between robot ``i``'s geoms and the obstacles (negative
+        when they overlap; capped at 1 m; ``inf`` without obstacles)."""
+        if len(self.obstacle_geoms) == 0:
+            return math.inf
+        m, d = self.models[i], self.datas[i]
+        return min(mujoco.mj_geomDistance(m, d, int(rg), int(og), 1.0, None)
+                   for og in self.obstacle_geoms for rg in self.robot_geoms)
 
     def collisions(self) -> np.ndarray:
         """Whether any robot geom overlaps an obstacle sphere, per robot."""

@@ -12,11 +12,12 @@ from torchrl.envs import EnvBase
 
 from ._sim import N_JOINTS, OBS_DIM, FreeFloatingSim, RewardWeights, SimConfig
 
-#: The obstacle task (Fig. 8): two solid spheres (radius 0.05 m) on either side of the
-#: approach to the target, 0.11 m to each side and 0.09 m towards the base, placed relative to
-#: the target at every reset. The gap between them (0.12 m) lets the end effector through,
-#: but an arm that ignores them collides.
-DEFAULT_OBSTACLES = ((-0.11, 0.09, 0.0, 0.05), (0.11, 0.09, 0.0, 0.05))
+#: The obstacle task (Fig. 8): two solid spheres (radius 0.05 m) near the target, 0.11 m to
+#: either side of it and 0.09 m beyond it (away from the base), placed relative to the target
+#: at every reset. That is where the obstacle-free policy's arm sweeps in to capture: the
+#: delay-6 policy collides in most episodes (see results/obstacles.md), while an approach from
+#: the base side stays clear of them.
+DEFAULT_OBSTACLES = ((-0.11, -0.09, 0.0, 0.05), (0.11, -0.09, 0.0, 0.05))
 
 _INFO_KEYS = ("distance", "r_task", "r_constraint", "r_terminal")
 _FLAG_KEYS = ("success", "collision")
@@ -50,6 +51,10 @@ class FreeFloatingEnv(EnvBase):
             ``(dx, dy, dz, radius)`` relative to the target. They are solid (the robot's
             geoms collide with them, not with each other); contacts are flagged in
             ``"collision"`` and penalised by ``C_obs`` per step.
+        obstacle_clearance: with obstacles, the smallest gap in metres (0.02) between
+            the spheres and the robot at reset: an initial state (joint angles,
+            velocities and target) whose spheres would touch the robot is redrawn, so
+            that no episode starts in contact. ``None`` turns the check off.
         physics_threads: threads that step the robots of a batch in parallel (MuJoCo
             releases the GIL while it steps); 1 steps them in the calling thread.
         seed: seed of the reset distribution.
@@ -97,6 +102,7 @@ class FreeFloatingEnv(EnvBase):
         q_noise: float = math.pi / 6,
         qvel_noise: float = 0.005,
         obstacles=False,
+        obstacle_clearance: float | None = 0.02,
         physics_threads: int = 1,
         seed: int | None = None,
         device="cpu",
@@ -120,6 +126,7 @@ class FreeFloatingEnv(EnvBase):
             q_noise=q_noise,
             qvel_noise=qvel_noise,
             obstacles=tuple(tuple(o) for o in obstacles),
+            obstacle_clearance=obstacle_clearance,
             physics_threads=physics_threads,
             reward=RewardWeights(w1, w2, w3, w4, C, C_obs),
         )
