@@ -257,11 +257,15 @@ def test_stack_on_free_floating():
     if FreeFloatingEnv is None:
         pytest.skip("FreeFloatingEnv is not available")
     env = TransformedEnv(
-        FreeFloatingEnv(num_envs=4),
+        FreeFloatingEnv(num_envs=4, seed=0),
         Compose(ObservationDelay(3), ActionDelay(3, initial="random"), AugmentState()),
     )
     check_env_specs(env)
+    env.set_seed(0)
     td = env.rollout(8, break_when_any_done=False)
+    # The alignment below holds within one episode: a seed whose targets are not
+    # captured in the first 8 steps (an unseeded draw can start next to the target).
+    assert not td["next", "done"].any()
     assert td.batch_size == (4, 8)
     assert td["observation"].shape == (4, 8, 37) and td["belief"].shape == (4, 8, 37)
     assert td["augmented"].shape == (4, 8, 37 + 6 * 3 + 1)

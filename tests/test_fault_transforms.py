@@ -136,7 +136,7 @@ def blackout_link_factory():
 
 
 def robot_factory():
-    return FreeFloatingEnv(max_episode_steps=20)
+    return FreeFloatingEnv(max_episode_steps=20, seed=0)
 
 
 def mass_factory():
