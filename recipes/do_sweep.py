@@ -147,6 +147,8 @@ def plot(rows: list[dict], path: Path) -> None:
     d_o = [r["obs_delay"] for r in rows]
     ax1.plot(d_o, [r["return_mean"] for r in rows], marker="o", label="return, ours")
     ax1.axhline(PAPER_FINAL_RETURN, color="k", ls="--", lw=1, label="paper: about 75")
+    rets = [r["return_mean"] for r in rows]
+    ax1.set_ylim(min(0.0, min(rets) - 5), max(110.0, max(rets) + 5))  # differences at their true scale
     ax1.set(xlabel="observation delay d_o (d_a = d - d_o)", ylabel="return",
             title=f"Held-out evaluation ({rows[0]['episodes']} episodes, seed {rows[0]['seed']})")
     ax2 = ax1.twinx()
