@@ -7,6 +7,7 @@ training loop with periodic deterministic evaluation, checkpoints, final policy.
     python recipes/bsac_freefloating.py --algorithm sacas     # or mapping, sac (delay-free)
     python recipes/bsac_freefloating.py --delay 6 --obs-jitter 2 --seed 1 --total-frames 200000
     python recipes/bsac_freefloating.py --obstacles 1 --out-dir runs/bsac-obstacles-d6-s0   # obstacle task
+    python recipes/bsac_freefloating.py --obstacles 1 --obstacle-layout beyond --c-obs -10  # its harder layout
     python recipes/bsac_freefloating.py --resume runs/bsac-d6-s0   # continue a stopped run
     python recipes/bsac_freefloating.py --evaluate runs/bsac-d6-s0/policy.pt --episodes 100 --seed 7 --json out.json
 
@@ -32,6 +33,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from torchrl_teleop.envs import OBSTACLE_LAYOUTS
 from torchrl_teleop.experiment import (
     ALGORITHMS,
     POLICY_KEY,
@@ -56,6 +58,7 @@ class Config:
     action_jitter: int = 0
     initial: str = "zeros"
     obstacles: int = 0  # 1: the obstacle task (two spheres near the target, collision penalty C_obs)
+    obstacle_layout: str = "side"  # with --obstacles 1: "side" or "beyond" (torchrl_teleop.envs.OBSTACLE_LAYOUTS)
     c_obs: float = -1.0  # collision penalty per contact step (Eq. 9); acts only with --obstacles 1
     seed: int = 0
     total_frames: int = 100_000
@@ -93,6 +96,8 @@ class Config:
             raise ValueError(f"--frames-per-batch ({self.frames_per_batch}) must be a multiple of --num-envs ({self.num_envs})")
         if self.obstacles not in (0, 1):
             raise ValueError(f"--obstacles must be 0 or 1, got {self.obstacles}")
+        if self.obstacle_layout not in OBSTACLE_LAYOUTS:
+            raise ValueError(f"--obstacle-layout {self.obstacle_layout!r} is not supported; allowed values: {list(OBSTACLE_LAYOUTS)}")
         if self.c_obs > 0:
             raise ValueError(f"--c-obs is a penalty and must be <= 0, got {self.c_obs}")
         if self.utd <= 0:
@@ -208,6 +213,11 @@ def run_evaluate(args) -> dict:
     env_kwargs = dict(meta.get("env_kwargs", {}))
     if args.obstacles is not None:
         env_kwargs["obstacles"] = bool(args.obstacles)
+    if args.obstacle_layout is not None:
+        if args.obstacle_layout not in OBSTACLE_LAYOUTS:
+            raise ValueError(f"--obstacle-layout {args.obstacle_layout!r} is not supported; allowed values: {list(OBSTACLE_LAYOUTS)}")
+        if env_kwargs.get("obstacles", False) is not False:
+            env_kwargs["obstacles"] = args.obstacle_layout
     res = evaluate(actor, delay, meta["algorithm"], episodes=args.episodes, seed=seed, env_kwargs=env_kwargs)
     res.update(policy=str(args.evaluate), algorithm=meta["algorithm"], delay=asdict(delay), wall_s=time.time() - t0)
     link = "no delay (delay-free SAC)" if meta["algorithm"] == "sac" else delay.describe()
@@ -241,7 +251,7 @@ def train(cfg: Config, resume: bool) -> dict:
     delay = cfg.delay_config()
     # On resume the env seed moves on, so resumed episodes are fresh draws.
     env_seed = cfg.seed + (0 if ckpt is None else 1_000_003 * (ckpt["frames"] // cfg.frames_per_batch + 1))
-    env_kwargs = {"obstacles": True, "C_obs": cfg.c_obs} if cfg.obstacles else {}
+    env_kwargs = {"obstacles": cfg.obstacle_layout, "C_obs": cfg.c_obs} if cfg.obstacles else {}
     env = make_env(cfg.algorithm, delay, num_envs=cfg.num_envs, seed=env_seed, env_kwargs=env_kwargs)
 
     # ---------------------------------------------------------------- networks and loss

@@ -294,6 +294,18 @@ def test_no_episode_starts_in_contact_with_the_obstacles():
     np.testing.assert_array_equal(a.target_pos, b.target_pos)
 
 
+@pytest.mark.parametrize("layout", ["side", "beyond"])
+def test_obstacle_layouts_by_name(layout):
+    from torchrl_teleop.envs import OBSTACLE_LAYOUTS
+
+    env = FreeFloatingEnv(num_envs=3, obstacles=layout, seed=1)
+    assert env.cfg.obstacles == OBSTACLE_LAYOUTS[layout]
+    for i, d in enumerate(env.sim.datas):
+        for k, (dx, dy, dz, _) in enumerate(OBSTACLE_LAYOUTS[layout]):
+            np.testing.assert_allclose(d.mocap_pos[1 + k], env.sim.target_pos[i] + (dx, dy, dz))
+    assert FreeFloatingEnv(obstacles=True).cfg.obstacles == OBSTACLE_LAYOUTS["side"]
+
+
 def test_unsatisfiable_obstacle_clearance_is_a_clear_error():
     # A sphere of radius 0.6 m around the target always reaches the arm.
     with pytest.raises(RuntimeError, match="obstacle_clearance"):
@@ -415,6 +427,7 @@ def test_lighter_base_moves_more():
         (dict(q_noise=-1.0), "q_noise"),
         (dict(obstacles=[(0, 0, 1)]), "obstacles"),
         (dict(obstacles=True, obstacle_clearance=-0.01), "obstacle_clearance"),
+        (dict(obstacles="ring"), "obstacles"),
         (dict(obstacles=True, obstacle_clearance=float("inf")), "obstacle_clearance"),
     ],
 )

@@ -77,6 +77,7 @@ def test_recipe_trains_resumes_and_evaluates(tmp_path, algorithm, capsys):
         (["--delay", "4", "--obs-delay", "5"], "obs_delay"),
         (["--device", "tpu"], "--device"),
         (["--obstacles", "1", "--c-obs", "5"], "--c-obs"),
+        (["--obstacles", "1", "--obstacle-layout", "ring"], "--obstacle-layout"),
     ],
 )
 def test_recipe_rejects_bad_flags(argv, name, tmp_path):
@@ -95,4 +96,4 @@ def test_recipe_obstacle_task_uses_c_obs(tmp_path):
     rows = list(csv.DictReader(open(out / "metrics.csv")))
     assert 0.0 <= float(rows[-1]["eval_collision"]) <= 1.0
     _, loaded = load_policy(out / "policy.pt")
-    assert loaded["env_kwargs"] == {"obstacles": True, "C_obs": -7.0}
+    assert loaded["env_kwargs"] == {"obstacles": "side", "C_obs": -7.0}

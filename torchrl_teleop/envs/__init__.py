@@ -4,7 +4,7 @@
 import gymnasium as _gym
 
 from ._sim import MODES, OBS_DIM, FreeFloatingSim, RewardWeights, SimConfig, model_dir, rotmat_to_rpy
-from .free_floating import DEFAULT_OBSTACLES, FreeFloatingEnv
+from .free_floating import DEFAULT_OBSTACLES, OBSTACLE_LAYOUTS, FreeFloatingEnv
 from .gym import FreeFloatingGymEnv
 
 if "FreeFloating-v0" not in _gym.registry:
@@ -20,6 +20,7 @@ __all__ = [
     "FreeFloatingGymEnv",
     "FreeFloatingSim",
     "MODES",
+    "OBSTACLE_LAYOUTS",
     "OBS_DIM",
     "RewardWeights",
     "SimConfig",

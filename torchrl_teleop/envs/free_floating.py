@@ -12,12 +12,21 @@ from torchrl.envs import EnvBase
 
 from ._sim import N_JOINTS, OBS_DIM, FreeFloatingSim, RewardWeights, SimConfig
 
-#: The obstacle task (Fig. 8): two solid spheres (radius 0.05 m) near the target, 0.11 m to
-#: either side of it and 0.09 m beyond it (away from the base), placed relative to the target
-#: at every reset. That is where the obstacle-free policy's arm sweeps in to capture: the
-#: delay-6 policy collides in most episodes (see results/obstacles.md), while an approach from
-#: the base side stays clear of them.
-DEFAULT_OBSTACLES = ((-0.11, -0.09, 0.0, 0.05), (0.11, -0.09, 0.0, 0.05))
+#: Obstacle layouts of the obstacle task (Fig. 8): two solid spheres of radius 0.05 m near
+#: the target, as (dx, dy, dz, radius) relative to it, placed at every reset.
+#:
+#: - ``"side"`` (the default): 0.12 m to either side of the target. An arm that comes
+#:   straight at the target from the side hits them; an approach along the line between
+#:   them stays clear. The obstacle-free delay-6 policy collides in about half of the
+#:   episodes (see results/obstacles.md).
+#: - ``"beyond"``: 0.11 m to either side and 0.09 m beyond the target (away from the base),
+#:   where the folded arm's end effector often starts: reaching the target means passing a
+#:   0.12 m gate between them. A harder variant.
+OBSTACLE_LAYOUTS = {
+    "side": ((-0.12, 0.0, 0.0, 0.05), (0.12, 0.0, 0.0, 0.05)),
+    "beyond": ((-0.11, -0.09, 0.0, 0.05), (0.11, -0.09, 0.0, 0.05)),
+}
+DEFAULT_OBSTACLES = OBSTACLE_LAYOUTS["side"]
 
 _INFO_KEYS = ("distance", "r_task", "r_constraint", "r_terminal")
 _FLAG_KEYS = ("success", "collision")
@@ -47,8 +56,9 @@ class FreeFloatingEnv(EnvBase):
             ``center +/- half_range`` at every reset.
         q_noise, qvel_noise: reset noise of the joint angles (U(-pi/6, pi/6) about
             q0 = 0) and velocities (U(-0.005, 0.005)).
-        obstacles: ``True`` for the two spheres of the obstacle task, or a sequence of
-            ``(dx, dy, dz, radius)`` relative to the target. They are solid (the robot's
+        obstacles: ``True`` (the ``"side"`` layout) or a layout name of
+            :data:`OBSTACLE_LAYOUTS` (``"side"``, ``"beyond"``) for the two spheres of the
+            obstacle task, or a sequence of ``(dx, dy, dz, radius)`` relative to the target. They are solid (the robot's
             geoms collide with them, not with each other); contacts are flagged in
             ``"collision"`` and penalised by ``C_obs`` per step.
         obstacle_clearance: with obstacles, the smallest gap in metres (0.02) between
@@ -113,6 +123,11 @@ class FreeFloatingEnv(EnvBase):
             obstacles = DEFAULT_OBSTACLES
         elif obstacles is False or obstacles is None:
             obstacles = ()
+        elif isinstance(obstacles, str):
+            if obstacles not in OBSTACLE_LAYOUTS:
+                raise ValueError(f"obstacles={obstacles!r} is not a layout; allowed values: {list(OBSTACLE_LAYOUTS)}, "
+                                 "True, False or a sequence of (dx, dy, dz, radius)")
+            obstacles = OBSTACLE_LAYOUTS[obstacles]
         self.cfg = SimConfig(
             mode=mode,
             num_envs=1 if num_envs is None else num_envs,
