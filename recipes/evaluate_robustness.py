@@ -25,9 +25,10 @@ so that a stopped run leaves what it finished):
 
 Two scenarios are not the paper's experiments and say so: ``obs_delay``
 evaluates the given policy (trained with one split d_o + d_a = d) under every
-split d_o = 0..d; Fig. 7 retrains a policy per split, which this does not.
-``obstacles`` is the direct transfer of Fig. 9 to the obstacle task
-(``FreeFloatingEnv(obstacles=True)``); the retraining of Fig. 10 is a training run.
+split d_o = 0..d; Fig. 7 retrains a policy per split (``recipes/do_sweep.py``).
+``obstacles`` is the direct transfer of Fig. 9 to the obstacle task, one case per
+layout of ``OBSTACLE_LAYOUTS`` (``FreeFloatingEnv(obstacles=name)``); the retraining of
+Fig. 10 is a training run (``results/obstacles.md``).
 """
 
 from __future__ import annotations
@@ -48,6 +49,7 @@ from typing import Callable
 import torch
 from tqdm import tqdm
 
+from torchrl_teleop.envs import OBSTACLE_LAYOUTS
 from torchrl_teleop.experiment import DelayConfig, atomic_write_bytes, evaluate, load_policy
 from torchrl_teleop.transforms import (
     ActionNoise,
@@ -180,10 +182,11 @@ def scenarios(delay: DelayConfig, obs_delays: list[int]) -> dict[str, Scenario]:
         s.cases.append(Case(str(m), m, (lambda d, m=m: {"transforms_before": [BaseMassDecay(float(m), every=10)]})))
     out[s.name] = s
 
-    s = Scenario("obstacles", "Fig. 9", "Obstacle task, direct transfer (two spheres near the target)", "task",
+    s = Scenario("obstacles", "Fig. 9", "Obstacle task, direct transfer (two spheres near the target)", "layout",
                  note="Fig. 9 shows the direct transfer failing; the paper gives no number. Retraining with the "
                       "collision penalty (Fig. 10) is a training run, not an evaluation.")
-    s.cases.append(Case("obstacles", "obstacles", lambda d: {"env_kwargs": {"obstacles": True}}))
+    for layout in OBSTACLE_LAYOUTS:
+        s.cases.append(Case(layout, layout, (lambda d, layout=layout: {"env_kwargs": {"obstacles": layout}})))
     out[s.name] = s
 
     s = Scenario("obs_delay", "Fig. 7 (related)",
