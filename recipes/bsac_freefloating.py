@@ -96,8 +96,7 @@ class Config:
             raise ValueError(f"--frames-per-batch ({self.frames_per_batch}) must be a multiple of --num-envs ({self.num_envs})")
         if self.obstacles not in (0, 1):
             raise ValueError(f"--obstacles must be 0 or 1, got {self.obstacles}")
-        if self.obstacle_layout not in OBSTACLE_LAYOUTS:
-            raise ValueError(f"--obstacle-layout {self.obstacle_layout!r} is not supported; allowed values: {list(OBSTACLE_LAYOUTS)}")
+        _check_layout(self.obstacle_layout)
         if self.c_obs > 0:
             raise ValueError(f"--c-obs is a penalty and must be <= 0, got {self.c_obs}")
         if self.utd <= 0:
@@ -106,6 +105,12 @@ class Config:
 
     def delay_config(self) -> DelayConfig:
         return DelayConfig(self.delay, self.obs_delay, self.obs_jitter, self.action_jitter, self.initial)
+
+
+def _check_layout(name: str) -> str:
+    if name not in OBSTACLE_LAYOUTS:
+        raise ValueError(f"--obstacle-layout {name!r} is not supported; allowed values: {list(OBSTACLE_LAYOUTS)}")
+    return name
 
 
 def parse_args(argv=None):
@@ -212,12 +217,10 @@ def run_evaluate(args) -> dict:
     t0 = time.time()
     env_kwargs = dict(meta.get("env_kwargs", {}))
     if args.obstacles is not None:
-        env_kwargs["obstacles"] = bool(args.obstacles)
-    if args.obstacle_layout is not None:
-        if args.obstacle_layout not in OBSTACLE_LAYOUTS:
-            raise ValueError(f"--obstacle-layout {args.obstacle_layout!r} is not supported; allowed values: {list(OBSTACLE_LAYOUTS)}")
-        if env_kwargs.get("obstacles", False) is not False:
-            env_kwargs["obstacles"] = args.obstacle_layout
+        # --obstacles 1 keeps the layout the policy was trained on, if it had one.
+        env_kwargs["obstacles"] = (env_kwargs.get("obstacles") or True) if args.obstacles else False
+    if args.obstacle_layout is not None and env_kwargs.get("obstacles"):
+        env_kwargs["obstacles"] = _check_layout(args.obstacle_layout)
     res = evaluate(actor, delay, meta["algorithm"], episodes=args.episodes, seed=seed, env_kwargs=env_kwargs)
     res.update(policy=str(args.evaluate), algorithm=meta["algorithm"], delay=asdict(delay), wall_s=time.time() - t0)
     link = "no delay (delay-free SAC)" if meta["algorithm"] == "sac" else delay.describe()

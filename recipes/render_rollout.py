@@ -70,8 +70,8 @@ def main(argv=None):
         actor, meta = load_policy(args.policy)
         delay = DelayConfig(**meta["delay"])
         env_kwargs = dict(meta.get("env_kwargs") or {})
-        if args.obstacles is not None:
-            env_kwargs["obstacles"] = bool(args.obstacles)
+        if args.obstacles is not None:  # 1 keeps the layout the policy was trained on
+            env_kwargs["obstacles"] = (env_kwargs.get("obstacles") or True) if args.obstacles else False
         env = make_env(meta["algorithm"], delay, num_envs=None, seed=args.seed, env_kwargs=env_kwargs)
         base = env.base_env
         td = env.reset()

@@ -234,7 +234,7 @@ class FreeFloatingSim:
         redraw = bool(cfg.obstacles) and cfg.obstacle_clearance is not None and target_pos is None
         for i in idx:
             m, d = self.models[i], self.datas[i]
-            for _ in range(self.MAX_TARGET_DRAWS):
+            for _ in range(self.MAX_RESET_DRAWS):
                 mujoco.mj_resetData(m, d)
                 d.qpos[self.joint_qpos] += self.rng.uniform(-cfg.q_noise, cfg.q_noise, N_JOINTS)
                 d.qvel[self.joint_qvel] = self.rng.uniform(-cfg.qvel_noise, cfg.qvel_noise, N_JOINTS)
@@ -249,7 +249,7 @@ class FreeFloatingSim:
             else:
                 raise RuntimeError(
                     f"no initial state (joint noise q_noise, target in target_center +/- target_half_range) leaves obstacle_clearance="
-                    f"{cfg.obstacle_clearance} m between the obstacles and the robot after {self.MAX_TARGET_DRAWS} "
+                    f"{cfg.obstacle_clearance} m between the obstacles and the robot after {self.MAX_RESET_DRAWS} "
                     "draws; move the obstacles, widen the target range, or pass obstacle_clearance=None")
             self.prev_action[i] = 0.0
             self.steps[i] = 0
@@ -314,31 +314,23 @@ class FreeFloatingSim:
         return np.concatenate(parts, axis=-1)
 
     #: Initial-state draws per reset before the obstacle clearance is declared unsatisfiable.
-    MAX_TARGET_DRAWS = 1000
+    MAX_RESET_DRAWS = 1000
 
-    def obstacle_gap(self, i: int) -> float:
+    def obstacle_gap(self, i: int, distmax: float = 1.0) -> float:
         """Smallest distance (m) between robot ``i``'s geoms and the obstacles (negative
-        when they overlap; capped at 1 m; ``inf`` without obstacles)."""
+        when they overlap; capped at ``distmax``; ``inf`` without obstacles)."""
         if len(self.obstacle_geoms) == 0:
             return math.inf
         m, d = self.models[i], self.datas[i]
-        return min(mujoco.mj_geomDistance(m, d, int(rg), int(og), 1.0, None)
+        return min(mujoco.mj_geomDistance(m, d, int(rg), int(og), distmax, None)
                    for og in self.obstacle_geoms for rg in self.robot_geoms)
 
     def collisions(self) -> np.ndarray:
         """Whether any robot geom overlaps an obstacle sphere, per robot."""
-        out = np.zeros(self.n, dtype=bool)
         if len(self.obstacle_geoms) == 0:
-            return out
-        for i, (m, d) in enumerate(zip(self.models, self.datas)):
-            for og in self.obstacle_geoms:
-                for rg in self.robot_geoms:
-                    if mujoco.mj_geomDistance(m, d, int(rg), int(og), 0.05, None) < 0:
-                        out[i] = True
-                        break
-                if out[i]:
-                    break
-        return out
+            return np.zeros(self.n, dtype=bool)
+        # A small distmax lets MuJoCo skip the exact distance of pairs that are far apart.
+        return np.array([self.obstacle_gap(i, distmax=0.05) < 0 for i in range(self.n)])
 
     def reward(self, obs: np.ndarray, action: np.ndarray) -> dict:
         """Eq. 7-10 from the state after the step and the applied command."""
