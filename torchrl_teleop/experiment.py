@@ -56,6 +56,7 @@ class DelayConfig:
     obs_jitter: int = 0
     action_jitter: int = 0
     initial: str = "zeros"
+    history: int | None = None  # K of AugmentState; None: the link's largest lag
 
     def __post_init__(self):
         for name in ("delay", "obs_jitter", "action_jitter"):
@@ -66,6 +67,8 @@ class DelayConfig:
             self.obs_delay = self.delay // 2
         if isinstance(self.obs_delay, bool) or not isinstance(self.obs_delay, int) or not 0 <= self.obs_delay <= self.delay:
             raise ValueError(f"obs_delay={self.obs_delay!r} must be an integer in [0, delay={self.delay}]")
+        if self.history is not None and (isinstance(self.history, bool) or not isinstance(self.history, int) or self.history < 1):
+            raise ValueError(f"history={self.history!r} must be None or an integer >= 1 (commands in the augmented state)")
         if self.initial not in INITIAL_COMMANDS:
             raise ValueError(f"initial={self.initial!r} is not supported; allowed values: {list(INITIAL_COMMANDS)}")
 
@@ -91,7 +94,7 @@ def delay_transforms(algorithm: str, delay: DelayConfig) -> list:
         ActionDelay(delay.action_delay, jitter=delay.action_jitter, initial=delay.initial),
     ]
     if POLICY_KEY[algorithm] == "augmented":
-        ts.append(AugmentState())
+        ts.append(AugmentState(history=delay.history))
     return ts
 
 

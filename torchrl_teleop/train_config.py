@@ -1,0 +1,311 @@
+"""The training recipe's structured configuration (Hydra), the delay scenarios of the
+paper's grid, and the run-folder layout.
+
+``recipes/bsac_freefloating.py`` is a Hydra app whose schema is :class:`TrainConfig`,
+registered in Hydra's ConfigStore as ``train_schema``; ``recipes/config.yaml`` sits
+beside the script and names the defaults. The delay scenarios are the config group
+``delay`` (``c-2`` .. ``c-12``: constant delay d, d_o = d_a = d/2; ``r-2`` .. ``r-12``:
+random delay, d_a = d/2 and d_o = d/2 + U{0..d/2}), and each field can be overridden
+on the command line (``delay=r-4 delay.obs_jitter=1``).
+
+Example:
+    >>> from torchrl_teleop.train_config import compose_config, validate, run_dir, scenario_name
+    >>> cfg = compose_config(["algorithm=sacas", "delay=r-4", "seed=2"])
+    >>> validate(cfg).algorithm, cfg.delay.total, cfg.delay.obs_jitter
+    ('sacas', 4, 2)
+    >>> scenario_name(cfg), run_dir(cfg).as_posix()
+    ('r-4', 'runs/sacas-r-4-s2')
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Optional
+
+from omegaconf import MISSING, DictConfig, OmegaConf
+
+#: Where the recipe's ``config.yaml`` and its config groups (``grid/``) live.
+RECIPE_DIR = Path(__file__).resolve().parents[1] / "recipes"
+#: The scenarios registered in the ``delay`` group.
+SCENARIO_DELAYS = (2, 4, 6, 8, 10, 12)
+IF_EXISTS = ("error", "resume", "overwrite")
+LOGGERS = ("csv", "wandb", "tensorboard", "mlflow")
+
+
+@dataclass
+class DelaySection:
+    """The teleoperation link (see :class:`torchrl_teleop.experiment.DelayConfig`)."""
+
+    total: int = 6  # round trip d = d_o + d_a, in control steps
+    obs: Optional[int] = None  # d_o; None: total // 2 (the paper's even split)
+    obs_jitter: int = 0  # downlink extra delay, uniform in 0..obs_jitter
+    action_jitter: int = 0  # uplink extra delay, uniform in 0..action_jitter
+    initial: str = "zeros"  # the commands in flight at reset: "zeros" or "random"
+    history: Optional[int] = None  # K of AugmentState; None: the link's largest lag
+
+
+@dataclass
+class EnvSection:
+    num_envs: int = 4
+    obstacles: bool = False  # the obstacle task (two spheres near the target)
+    obstacle_layout: str = "side"  # torchrl_teleop.envs.OBSTACLE_LAYOUTS
+    c_obs: float = -1.0  # collision penalty per contact step (Eq. 9), with obstacles only
+
+
+@dataclass
+class CollectorSection:
+    total_frames: int = 100_000
+    frames_per_batch: int = 100
+    init_random_frames: int = 5_000
+
+
+@dataclass
+class OptimSection:
+    utd: float = 1.0  # gradient updates per collected frame
+    batch_size: int = 256
+    lr: float = 3e-4
+    gamma: float = 0.99
+    tau: float = 0.005
+    alpha_init: float = 1.0
+
+
+@dataclass
+class BufferSection:
+    size: int = 1_000_000
+
+
+@dataclass
+class NetworkSection:
+    hidden: int = 256  # two hidden layers of this width, actor and critics
+
+
+@dataclass
+class EvalSection:
+    every: int = 10_000  # frames between periodic evaluations
+    episodes: int = 20  # episodes of a periodic evaluation (seed 10000 + frames)
+    final_episodes: int = 100
+    final_seed: int = 31337  # held out: never used in training or in choosing a policy
+
+
+@dataclass
+class RunSection:
+    out_dir: str = ""  # "": runs/<algorithm>-<scenario>-s<seed>, or the grid layout under root
+    root: str = ""  # non-empty: the grid layout <root>/<scenario>/<algorithm>-s<seed>
+    resume: str = ""  # a run folder to continue (its stored config is used)
+    if_exists: str = "error"  # a folder that holds a run: error | resume | overwrite
+    checkpoint_every: int = 10_000
+    threads: int = 1
+    device: str = "auto"
+
+
+@dataclass
+class LoggerSection:
+    backend: str = "csv"  # csv | wandb (offline) | tensorboard | mlflow
+    train_every: int = 1_000  # frames between training-metric rows
+
+
+@dataclass
+class TrainConfig:
+    """Everything a training run reads (``recipes/config.yaml`` picks the delay scenario)."""
+
+    algorithm: str = "bsac"  # bsac | sacas | mapping | sac (delay-free)
+    seed: int = 0
+    delay: DelaySection = MISSING
+    env: EnvSection = field(default_factory=EnvSection)
+    collector: CollectorSection = field(default_factory=CollectorSection)
+    optim: OptimSection = field(default_factory=OptimSection)
+    buffer: BufferSection = field(default_factory=BufferSection)
+    network: NetworkSection = field(default_factory=NetworkSection)
+    eval: EvalSection = field(default_factory=EvalSection)
+    run: RunSection = field(default_factory=RunSection)
+    logger: LoggerSection = field(default_factory=LoggerSection)
+
+
+def scenario(kind: str, d: int) -> DelaySection:
+    """The paper's scenario ``c-d`` (constant, d_o = d_a = d/2) or ``r-d`` (random:
+    d_a = d/2, d_o = d/2 + U{0..d/2}, so r-2 has the xi = 1 of Fig. 3)."""
+    if kind == "c":
+        return DelaySection(total=d)
+    if kind == "r":
+        return DelaySection(total=d, obs_jitter=d // 2)
+    raise ValueError(f"scenario kind {kind!r} is not supported; allowed values: ['c', 'r']")
+
+
+def register_configs() -> None:
+    """Registers ``train_schema`` and the ``delay`` group in Hydra's ConfigStore (idempotent)."""
+    from hydra.core.config_store import ConfigStore
+
+    cs = ConfigStore.instance()
+    cs.store(name="train_schema", node=TrainConfig)
+    for d in SCENARIO_DELAYS:
+        for kind in ("c", "r"):
+            cs.store(group="delay", name=f"{kind}-{d}", node=scenario(kind, d))
+
+
+def compose_config(overrides=(), config_dir: str | Path = RECIPE_DIR, config_name: str = "config") -> DictConfig:
+    """The recipe's config with command-line style ``overrides``, without running Hydra's app
+    (for tests and scripts)."""
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    register_configs()
+    if GlobalHydra.instance().is_initialized():
+        GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=str(Path(config_dir).resolve()), version_base="1.3"):
+        cfg = compose(config_name=config_name, overrides=list(overrides))
+    return cfg
+
+
+def _bad(name: str, value, allowed: str):
+    raise ValueError(f"{name}={value!r} is not supported; allowed values: {allowed}")
+
+
+def validate(cfg: DictConfig) -> DictConfig:
+    """Checks every value up front; raises ValueError naming the key and the allowed values."""
+    from torchrl_teleop.envs import OBSTACLE_LAYOUTS
+    from torchrl_teleop.experiment import ALGORITHMS
+
+    if cfg.algorithm not in ALGORITHMS:
+        _bad("algorithm", cfg.algorithm, str(list(ALGORITHMS)))
+    if cfg.logger.backend not in LOGGERS:
+        _bad("logger.backend", cfg.logger.backend, str(list(LOGGERS)))
+    if cfg.run.if_exists not in IF_EXISTS:
+        _bad("run.if_exists", cfg.run.if_exists, str(list(IF_EXISTS)))
+    dev = cfg.run.device
+    if dev not in ("auto", "cpu") and not str(dev).startswith("cuda"):
+        _bad("run.device", dev, "auto, cpu, cuda[:N]")
+    positive = {
+        "env.num_envs": cfg.env.num_envs, "collector.total_frames": cfg.collector.total_frames,
+        "collector.frames_per_batch": cfg.collector.frames_per_batch, "optim.batch_size": cfg.optim.batch_size,
+        "buffer.size": cfg.buffer.size, "network.hidden": cfg.network.hidden, "eval.every": cfg.eval.every,
+        "eval.episodes": cfg.eval.episodes, "eval.final_episodes": cfg.eval.final_episodes,
+        "run.checkpoint_every": cfg.run.checkpoint_every, "run.threads": cfg.run.threads,
+        "logger.train_every": cfg.logger.train_every,
+    }
+    for name, v in positive.items():
+        if v < 1:
+            raise ValueError(f"{name} must be >= 1, got {v}")
+    if cfg.collector.init_random_frames < 0:
+        raise ValueError(f"collector.init_random_frames must be >= 0, got {cfg.collector.init_random_frames}")
+    if cfg.collector.frames_per_batch % cfg.env.num_envs:
+        raise ValueError(f"collector.frames_per_batch ({cfg.collector.frames_per_batch}) must be a multiple of "
+                         f"env.num_envs ({cfg.env.num_envs})")
+    for name in ("utd", "lr", "tau", "alpha_init"):
+        v = getattr(cfg.optim, name)
+        if not (math.isfinite(v) and v > 0):
+            raise ValueError(f"optim.{name} must be a finite number > 0, got {v}")
+    if not (math.isfinite(cfg.optim.gamma) and 0 < cfg.optim.gamma <= 1):
+        raise ValueError(f"optim.gamma must be in (0, 1], got {cfg.optim.gamma}")
+    if not cfg.optim.tau <= 1:
+        raise ValueError(f"optim.tau must be in (0, 1], got {cfg.optim.tau}")
+    if cfg.env.obstacle_layout not in OBSTACLE_LAYOUTS:
+        _bad("env.obstacle_layout", cfg.env.obstacle_layout, str(list(OBSTACLE_LAYOUTS)))
+    if not (math.isfinite(cfg.env.c_obs) and cfg.env.c_obs <= 0):
+        raise ValueError(f"env.c_obs is a penalty and must be a finite number <= 0, got {cfg.env.c_obs}")
+    # The first update happens when a batch completes init_random_frames and the buffer
+    # holds a training batch; a budget that never gets there trains nothing.
+    fpb = cfg.collector.frames_per_batch
+    collected = -(-cfg.collector.total_frames // fpb) * fpb
+    first = max(cfg.collector.init_random_frames, cfg.optim.batch_size)
+    if collected < first:
+        raise ValueError(f"collector.total_frames={cfg.collector.total_frames} performs no gradient update: updates "
+                         f"start once init_random_frames ({cfg.collector.init_random_frames}) and optim.batch_size "
+                         f"({cfg.optim.batch_size}) frames are collected")
+    delay_config(cfg)  # validates the link
+    return cfg
+
+
+def delay_config(cfg: DictConfig):
+    """The :class:`~torchrl_teleop.experiment.DelayConfig` of ``cfg.delay``."""
+    from torchrl_teleop.experiment import DelayConfig
+
+    d = cfg.delay
+    return DelayConfig(d.total, d.obs, d.obs_jitter, d.action_jitter, d.initial, history=d.history)
+
+
+def scenario_name(cfg: DictConfig) -> str:
+    """``c-d`` / ``r-d`` for the paper's scenarios, ``none`` for delay-free SAC, else a
+    name that spells the link out (``d6-o2-jo1-ja0``)."""
+    if cfg.algorithm == "sac":
+        return "none"
+    d = cfg.delay
+    obs = d.total // 2 if d.obs is None else d.obs
+    tail = "" if d.history is None else f"-K{d.history}"
+    if obs == d.total // 2 and d.action_jitter == 0 and d.initial == "zeros":
+        if d.obs_jitter == 0:
+            return f"c-{d.total}{tail}"
+        if d.obs_jitter == d.total // 2:
+            return f"r-{d.total}{tail}"
+    init = "" if d.initial == "zeros" else f"-{d.initial}"
+    return f"d{d.total}-o{obs}-jo{d.obs_jitter}-ja{d.action_jitter}{init}{tail}"
+
+
+def run_dir(cfg: DictConfig) -> Path:
+    """The run folder: ``run.resume``, else ``run.out_dir``, else the grid layout
+    ``<run.root>/<scenario>/<algorithm>-s<seed>`` when ``run.root`` is set, else
+    ``runs/<algorithm>-<scenario>-s<seed>``."""
+    if cfg.run.resume:
+        return Path(cfg.run.resume)
+    if cfg.run.out_dir:
+        return Path(cfg.run.out_dir)
+    if cfg.run.root:
+        return Path(cfg.run.root) / scenario_name(cfg) / f"{cfg.algorithm}-s{cfg.seed}"
+    name = scenario_name(cfg)
+    return Path("runs") / (f"sac-s{cfg.seed}" if name == "none" else f"{cfg.algorithm}-{name}-s{cfg.seed}")
+
+
+def to_yaml(cfg: DictConfig) -> str:
+    """The fully resolved config as YAML (what a run folder keeps in ``config.yaml``)."""
+    return OmegaConf.to_yaml(cfg, resolve=True)
+
+
+def load_run_config(path: str | Path) -> DictConfig:
+    """A run folder's stored ``config.yaml``, merged onto the schema (so that a config
+    written by an older version gets the new fields' defaults)."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / "config.yaml"
+    try:
+        stored = OmegaConf.load(path)
+    except FileNotFoundError:
+        raise
+    except Exception as e:  # yaml errors carry no file name
+        raise ValueError(f"{path} is not a readable run config: {e}") from None
+    if not isinstance(stored, DictConfig) or "algorithm" not in stored:
+        raise ValueError(f"{path} is not a run config (no 'algorithm' key)")
+    schema = OmegaConf.structured(TrainConfig)
+    schema.delay = OmegaConf.structured(DelaySection)
+    try:
+        return OmegaConf.merge(schema, stored)
+    except Exception as e:
+        raise ValueError(f"{path} does not match the recipe's config schema: {e}") from None
+
+
+#: Keys a resumed run may change: the budget, where and how it logs, evaluation sizes.
+RESUMABLE_CHANGES = ("collector.total_frames", "run.", "logger.", "eval.every", "eval.episodes", "eval.final_episodes")
+
+
+def config_differences(a: DictConfig, b: DictConfig) -> list[str]:
+    """The dotted keys whose resolved values differ between two run configs."""
+
+    def flat(c, prefix=""):
+        out = {}
+        for k, v in c.items():
+            if isinstance(v, dict):
+                out.update(flat(v, f"{prefix}{k}."))
+            else:
+                out[f"{prefix}{k}"] = v
+        return out
+
+    fa = flat(OmegaConf.to_container(a, resolve=True))
+    fb = flat(OmegaConf.to_container(b, resolve=True))
+    return sorted(k for k in set(fa) | set(fb) if fa.get(k) != fb.get(k))
+
+
+def learning_differences(a: DictConfig, b: DictConfig) -> list[str]:
+    """The differences between two configs that change what is learned (everything but
+    :data:`RESUMABLE_CHANGES`)."""
+    return [k for k in config_differences(a, b) if not any(k == p or (p.endswith(".") and k.startswith(p))
+                                                            for p in RESUMABLE_CHANGES)]
