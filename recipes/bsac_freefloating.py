@@ -40,6 +40,7 @@ import hydra
 import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
+from tensordict import TensorDict
 from tqdm import tqdm
 
 from torchrl_teleop.experiment import POLICY_KEY, atomic_torch_save, atomic_write_bytes, atomic_write_json, evaluate, make_env, save_policy
@@ -168,6 +169,18 @@ class CsvLog:
         self.rows.append(row)
 
 
+def load_checkpoint(path: Path) -> dict:
+    """A checkpoint written by this recipe (weights_only: a crafted file cannot run code)."""
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:
+        raise ValueError(f"{path} is not a readable checkpoint of this recipe ({type(e).__name__}: {str(e)[:200]}); "
+                         f"remove it to start the run again") from None
+    if not isinstance(ckpt, dict) or ckpt.get("format") != "torchrl-teleop-checkpoint/2":
+        raise ValueError(f"{path} is not a checkpoint of this recipe (format torchrl-teleop-checkpoint/2)")
+    return ckpt
+
+
 def pick_device(name: str) -> torch.device:
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
@@ -185,7 +198,7 @@ def train(cfg: DictConfig, out: Path, resume: bool) -> dict:
     torch.set_num_threads(cfg.run.threads)
     device = pick_device(cfg.run.device)
     ckpt_path = out / "checkpoint.pt"
-    ckpt = torch.load(ckpt_path, map_location="cpu", weights_only=False) if resume else None
+    ckpt = load_checkpoint(ckpt_path) if resume else None
     atomic_write_bytes(out / "config.yaml", to_yaml(cfg).encode())
 
     torch.manual_seed(cfg.seed)
@@ -223,7 +236,8 @@ def train(cfg: DictConfig, out: Path, resume: bool) -> dict:
         updater.optimizer.load_state_dict(ckpt["optimizer"])
         frames, updates, elapsed = ckpt["frames"], ckpt["updates"], ckpt["elapsed"]
         if ckpt.get("buffer") is not None:
-            rb.extend(ckpt["buffer"].to(device))
+            rows = TensorDict(ckpt["buffer"], batch_size=[]).auto_batch_size_(batch_dims=1)
+            rb.extend(rows.to(device))
         torch.set_rng_state(ckpt["torch_rng"])
         print(f"resumed {out} at {frames} frames, {updates} updates, buffer {len(rb)} rows")
         # Snapshots from beyond the checkpoint belong to the lost stretch.
@@ -257,9 +271,11 @@ def train(cfg: DictConfig, out: Path, resume: bool) -> dict:
     def checkpoint():
         # Only the filled rows, copied: a slice of the storage is a view, and saving a view
         # would write the whole preallocated buffer (buffer.size rows).
-        buf = rb.storage._storage[: len(rb)].cpu().clone() if len(rb) else None
-        atomic_torch_save({"loss": loss.state_dict(), "optimizer": updater.optimizer.state_dict(), "frames": frames,
-                           "updates": updates, "elapsed": elapsed, "buffer": buf, "torch_rng": torch.get_rng_state()}, ckpt_path)
+        # Stored as a plain dict of tensors, so that the checkpoint loads with weights_only=True.
+        buf = rb.storage[: len(rb)].cpu().clone().to_dict() if len(rb) else None
+        atomic_torch_save({"format": "torchrl-teleop-checkpoint/2", "loss": loss.state_dict(),
+                           "optimizer": updater.optimizer.state_dict(), "frames": frames, "updates": updates,
+                           "elapsed": elapsed, "buffer": buf, "torch_rng": torch.get_rng_state()}, ckpt_path)
 
     # On resume, the best so far comes from the logged evaluations.
     best = {"success": max((float(r["eval_success"]) for r in eval_log.rows if r.get("eval_success")), default=-1.0)}
