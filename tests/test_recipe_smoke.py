@@ -1,8 +1,11 @@
-"""The recipe end to end on a few hundred frames: log, checkpoint, resume, policy, evaluation."""
+"""The recipe end to end on a few hundred frames: log, checkpoint, resume, policy,
+evaluation, and the run folder's rules (refuse, skip, resume, overwrite)."""
 
 import csv
 import importlib.util
 import json
+import pickle
+import shutil
 import sys
 from pathlib import Path
 
@@ -12,88 +15,208 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _recipe():
-    spec = importlib.util.spec_from_file_location("bsac_freefloating", ROOT / "recipes" / "bsac_freefloating.py")
+def _load(name):
+    spec = importlib.util.spec_from_file_location(name, ROOT / "recipes" / f"{name}.py")
     mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod  # dataclasses resolve annotations through sys.modules
+    sys.modules[spec.name] = mod
     spec.loader.exec_module(mod)
     return mod
 
 
-SMALL = ["--num-envs", "2", "--frames-per-batch", "50", "--init-random-frames", "100", "--batch-size", "32",
-         "--hidden", "32", "--eval-every", "150", "--eval-episodes", "2", "--final-eval-episodes", "3",
-         "--checkpoint-every", "100", "--buffer-size", "2000"]
+@pytest.fixture(scope="module")
+def recipe():
+    return _load("bsac_freefloating")
+
+
+@pytest.fixture(scope="module")
+def evaluate_script():
+    return _load("evaluate")
+
+
+SMALL = ["env.num_envs=2", "collector.frames_per_batch=50", "collector.init_random_frames=100", "optim.batch_size=32",
+         "network.hidden=32", "eval.every=150", "eval.episodes=2", "eval.final_episodes=3", "run.checkpoint_every=100",
+         "buffer.size=2000", "logger.train_every=100"]
+
+
+def _rows(path):
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
 
 
 @pytest.mark.parametrize("algorithm", ["bsac", "mapping"])
-def test_recipe_trains_resumes_and_evaluates(tmp_path, algorithm, capsys):
-    recipe = _recipe()
+def test_recipe_trains_resumes_and_evaluates(tmp_path, algorithm, recipe, evaluate_script, capsys):
     out = tmp_path / "run"
-    final = recipe.main(["--algorithm", algorithm, "--total-frames", "300", "--out-dir", str(out), *SMALL])
-    assert final["frames"] == 300 and final["episodes"] == 3
-    rows = list(csv.DictReader(open(out / "metrics.csv")))
+    final = recipe.main([f"algorithm={algorithm}", "collector.total_frames=300", f"run.out_dir={out}", *SMALL])
+    assert final["frames"] == 300 and final["episodes"] == 3 and final["seed"] == 31337
+    rows = _rows(out / "metrics.csv")
     assert [int(r["frames"]) for r in rows] == [150, 300]
     for key in ("eval_success", "loss_qvalue", "loss_actor", "alpha", "fps", "ups"):
         assert rows[-1][key] != ""
-    ckpt = torch.load(out / "checkpoint.pt", weights_only=False)
-    assert ckpt["frames"] == 300 and len(ckpt["buffer"]) == 300
+    assert [int(r["frames"]) for r in _rows(out / "train_metrics.csv")] == [100, 200, 300]
+    ckpt = torch.load(out / "checkpoint.pt", weights_only=True)
+    assert ckpt["frames"] == 300 and ckpt["buffer"]["next"]["reward"].shape[0] == 300
     # Updates start with the batch that completes init_random_frames (frames 51-100):
     # 5 batches of 50 frames at UTD 1.
     assert ckpt["updates"] == 250
     assert json.loads((out / "eval.json").read_text())["frames"] == 300
-    assert (out / "policy_best.pt").exists()
+    assert (out / "policy_best.pt").exists() and (out / "config.yaml").exists()
     assert sorted(p.name for p in (out / "snapshots").glob("*.pt")) == ["policy_00000150.pt", "policy_00000300.pt"]
 
     # Resume: continues from the checkpoint (frames, updates, buffer, metrics), not from zero.
-    final2 = recipe.main(["--resume", str(out), "--total-frames", "400"])
+    final2 = recipe.main([f"run.resume={out}", "collector.total_frames=400"])
     assert final2["frames"] == 400 and final2["updates"] == 350
-    rows = list(csv.DictReader(open(out / "metrics.csv")))
-    assert [int(r["frames"]) for r in rows] == [150, 300, 400]
-    assert len(torch.load(out / "checkpoint.pt", weights_only=False)["buffer"]) == 400
+    assert [int(r["frames"]) for r in _rows(out / "metrics.csv")] == [150, 300, 400]
+    assert torch.load(out / "checkpoint.pt", weights_only=True)["buffer"]["next"]["reward"].shape[0] == 400
 
     # Evaluate the final policy under the delay stored with it.
     capsys.readouterr()
-    res = recipe.main(["--evaluate", str(out / "policy.pt"), "--episodes", "4", "--seed", "5", "--json", str(tmp_path / "ev.json")])
+    res = evaluate_script.main([str(out / "policy.pt"), "--episodes", "4", "--seed", "5", "--json", str(tmp_path / "ev.json")])
     printed = capsys.readouterr().out
     assert "success rate" in printed and "average steps" in printed
     stored = json.loads((tmp_path / "ev.json").read_text())
     assert stored["episodes"] == 4 and stored["seed"] == 5 and stored["algorithm"] == algorithm
     assert stored["delay"]["delay"] == 6 and stored["delay"]["obs_delay"] == 3
     assert 0.0 <= stored["success_rate"] <= 1.0 and stored["success_rate"] == res["success_rate"]
-    # Same seed, same result; the delay can be overridden by flags.
-    again = recipe.main(["--evaluate", str(out / "policy.pt"), "--episodes", "4", "--seed", "5"])
+    again = evaluate_script.main([str(out / "policy.pt"), "--episodes", "4", "--seed", "5"])
     assert again["steps_mean"] == res["steps_mean"]
-    other = recipe.main(["--evaluate", str(out / "policy.pt"), "--episodes", "2", "--seed", "5", "--obs-delay", "1"])
+    other = evaluate_script.main([str(out / "policy.pt"), "--episodes", "2", "--seed", "5", "--obs-delay", "1"])
     assert other["delay"]["obs_delay"] == 1 and other["delay"]["delay"] == 6
 
 
 @pytest.mark.parametrize(
-    "argv,name",
+    "overrides,name",
     [
-        (["--algorithm", "ppo"], "--algorithm"),
-        (["--logger", "tensorboard"], "--logger"),
-        (["--num-envs", "3", "--frames-per-batch", "100"], "--frames-per-batch"),
-        (["--delay", "-1"], "delay"),
-        (["--delay", "4", "--obs-delay", "5"], "obs_delay"),
-        (["--device", "tpu"], "--device"),
-        (["--obstacles", "1", "--c-obs", "5"], "--c-obs"),
-        (["--obstacles", "1", "--obstacle-layout", "ring"], "--obstacle-layout"),
+        (["algorithm=ppo"], "algorithm"),
+        (["logger.backend=carrier-pigeon"], "logger.backend"),
+        (["env.num_envs=3", "collector.frames_per_batch=100"], "frames_per_batch"),
+        (["delay.total=-1"], "delay"),
+        (["delay.total=4", "delay.obs=5"], "obs_delay"),
+        (["run.device=tpu"], "run.device"),
+        (["env.obstacles=true", "env.c_obs=5"], "env.c_obs"),
+        (["env.c_obs=nan"], "env.c_obs"),
+        (["env.obstacles=true", "env.obstacle_layout=ring"], "env.obstacle_layout"),
+        (["optim.utd=nan"], "optim.utd"),
+        (["optim.lr=nan"], "optim.lr"),
+        (["optim.gamma=1.5"], "optim.gamma"),
+        (["run.if_exists=sometimes"], "run.if_exists"),
+        (["collector.total_frames=200", "optim.batch_size=256", "collector.init_random_frames=0"], "no gradient update"),
     ],
 )
-def test_recipe_rejects_bad_flags(argv, name, tmp_path):
-    recipe = _recipe()
+def test_recipe_rejects_bad_config(overrides, name, tmp_path, recipe):
+    out = tmp_path / "x"
+    base = ["collector.total_frames=10000", f"run.out_dir={out}"]
     with pytest.raises(ValueError, match=name):
-        recipe.main([*argv, "--out-dir", str(tmp_path / "x"), "--total-frames", "10"])
+        recipe.main([*base, *overrides])
+    assert not out.exists() or not any(out.iterdir())  # nothing written
 
 
-def test_recipe_obstacle_task_uses_c_obs(tmp_path):
-    """--c-obs reaches the training env's reward and is stored with the policy."""
-    recipe = _recipe()
+def test_an_existing_run_is_never_overwritten_without_a_flag(tmp_path, recipe):
+    out = tmp_path / "run"
+    args = ["collector.total_frames=150", f"run.out_dir={out}", *SMALL]
+    recipe.main(args)
+    before = (out / "eval.json").read_bytes()
+    with pytest.raises(FileExistsError, match="run.if_exists"):
+        recipe.main(args)
+    assert (out / "eval.json").read_bytes() == before
+    # resume: a finished run is skipped, untouched.
+    assert recipe.main([*args, "run.if_exists=resume"]) is None
+    assert (out / "eval.json").read_bytes() == before
+    # ... but not one of another configuration, which would mix two runs in one folder.
+    with pytest.raises(ValueError, match="another configuration"):
+        recipe.main([*args, "run.if_exists=resume", "optim.lr=0.001"])
+    # overwrite: starts again; the old snapshots go with the old run.
+    (out / "snapshots" / "policy_00099999.pt").write_bytes(b"old")
+    recipe.main([*args, "run.if_exists=overwrite", "seed=3"])
+    assert not (out / "snapshots" / "policy_00099999.pt").exists()
+    assert json.loads((out / "eval.json").read_text())["config"]["seed"] == 3
+
+
+def test_resume_dir_means_dir_even_when_moved(tmp_path, recipe):
+    out = tmp_path / "run"
+    recipe.main(["collector.total_frames=200", f"run.out_dir={out}", *SMALL])
+    moved = tmp_path / "moved"
+    shutil.copytree(out, moved)
+    (moved / "eval.json").unlink()
+    final = recipe.main([f"run.resume={moved}", "collector.total_frames=300"])
+    assert final["frames"] == 300 and final["updates"] == 250  # continued, not restarted
+    assert json.loads((out / "eval.json").read_text())["frames"] == 200  # the original is untouched
+    from omegaconf import OmegaConf
+
+    assert OmegaConf.load(moved / "config.yaml").run.out_dir == str(moved)
+
+
+def test_resume_cuts_metrics_and_snapshots_back_to_the_checkpoint(tmp_path, recipe):
+    out = tmp_path / "run"
+    recipe.main(["collector.total_frames=300", f"run.out_dir={out}", *SMALL, "run.checkpoint_every=200"])
+    # Pretend a kill after the 300-frame evaluation but with the checkpoint of 200 frames.
+    ckpt = torch.load(out / "checkpoint.pt", weights_only=True)
+    assert ckpt["frames"] == 300
+    recipe.main(["collector.total_frames=200", f"run.out_dir={tmp_path / 'ref'}", *SMALL, "run.checkpoint_every=200"])
+    shutil.copy(tmp_path / "ref" / "checkpoint.pt", out / "checkpoint.pt")
+    (out / "eval.json").unlink()
+    recipe.main([f"run.resume={out}", "collector.total_frames=300"])
+    frames = [int(r["frames"]) for r in _rows(out / "metrics.csv")]
+    assert frames == [150, 300]  # the 300 row of the lost stretch is replaced, not duplicated
+    assert [int(r["frames"]) for r in _rows(out / "train_metrics.csv")] == [100, 200, 300]
+    assert sorted(p.name for p in (out / "snapshots").glob("*.pt")) == ["policy_00000150.pt", "policy_00000300.pt"]
+
+
+@pytest.mark.parametrize("override", ["network.hidden=64", "algorithm=sac", "optim.lr=nan", "delay=c-8"])
+def test_a_refused_resume_writes_nothing(tmp_path, recipe, override):
+    out = tmp_path / "run"
+    recipe.main(["collector.total_frames=200", f"run.out_dir={out}", *SMALL])
+    (out / "eval.json").unlink()
+    before = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
+    with pytest.raises(ValueError):
+        recipe.main([f"run.resume={out}", override])
+    assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()} == before
+    assert recipe.main([f"run.resume={out}", "collector.total_frames=250"])["frames"] == 250  # still resumable
+
+
+def test_resume_without_checkpoint_is_an_error(tmp_path, recipe):
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(FileNotFoundError, match="no checkpoint.pt"):
+        recipe.main([f"run.resume={tmp_path / 'empty'}"])
+
+
+def test_recipe_obstacle_task_uses_c_obs(tmp_path, recipe):
+    """env.c_obs reaches the training env's reward and is stored with the policy."""
     out = tmp_path / "obs"
-    recipe.main(["--obstacles", "1", "--c-obs", "-7", "--total-frames", "150", "--out-dir", str(out), *SMALL])
+    recipe.main(["env.obstacles=true", "env.c_obs=-7", "collector.total_frames=150", f"run.out_dir={out}", *SMALL])
     from torchrl_teleop.experiment import load_policy
 
-    rows = list(csv.DictReader(open(out / "metrics.csv")))
+    rows = _rows(out / "metrics.csv")
     assert 0.0 <= float(rows[-1]["eval_collision"]) <= 1.0
     _, loaded = load_policy(out / "policy.pt")
     assert loaded["env_kwargs"] == {"obstacles": "side", "C_obs": -7.0}
+
+
+class _Boom:
+    def __reduce__(self):
+        return (Path.touch, (Path(_Boom.target),))
+
+
+def test_a_crafted_policy_or_checkpoint_is_refused_without_running_it(tmp_path, recipe, evaluate_script):
+    _Boom.target = str(tmp_path / "pwned")
+    for name in ("policy.pt", "checkpoint.pt"):
+        with open(tmp_path / name, "wb") as f:
+            pickle.dump({"format": "torchrl-teleop-policy/1", "x": _Boom()}, f)
+    with pytest.raises(ValueError, match="policy.pt"):
+        evaluate_script.main([str(tmp_path / "policy.pt"), "--episodes", "1"])
+    with pytest.raises(ValueError, match="checkpoint.pt"):
+        recipe.load_checkpoint(tmp_path / "checkpoint.pt")
+    assert not (tmp_path / "pwned").exists()
+
+
+def test_evaluate_refuses_a_link_the_history_cannot_cover_before_any_episode(evaluate_script, tmp_path):
+    with pytest.raises(ValueError, match=r"K=6.*delay.history"):
+        evaluate_script.main([str(ROOT / "results" / "bsac_d6_policy.pt"), "--delay", "8", "--episodes", "2"])
+    with pytest.raises(ValueError, match="--json"):
+        evaluate_script.main([str(ROOT / "results" / "bsac_d6_policy.pt"), "--json", str(tmp_path / "no" / "such" / "x.json")])
+
+
+def test_evaluate_records_the_link_a_delay_free_policy_ran_under(evaluate_script, tmp_path):
+    pol = str(ROOT / "results" / "sac_d6_policy.pt")
+    assert evaluate_script.main([pol, "--episodes", "2"])["delay"] is None
+    res = evaluate_script.main([pol, "--episodes", "2", "--delay", "4"])
+    assert res["delay"]["delay"] == 4 and res["delay"]["obs_delay"] == 2

@@ -162,14 +162,25 @@ def load_policy(path, action_spec=None):
     """Returns ``(actor, meta)`` from a file written by :func:`save_policy`."""
     from torchrl_teleop.modules import make_actor
 
-    blob = torch.load(path, map_location="cpu", weights_only=False)
+    try:
+        # weights_only: a policy file is data; a crafted pickle cannot run code here.
+        blob = torch.load(path, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise
+    except Exception as e:
+        raise ValueError(f"{path} is not a readable torchrl-teleop policy file ({type(e).__name__}: {str(e)[:200]})") from None
     if not isinstance(blob, dict) or blob.get("format") != "torchrl-teleop-policy/1":
         raise ValueError(f"{path} is not a torchrl-teleop policy file (format torchrl-teleop-policy/1)")
-    meta = blob["meta"]
+    meta = blob.get("meta")
+    if not isinstance(meta, dict) or not {"algorithm", "in_dim", "hidden", "delay"} <= set(meta) or meta["algorithm"] not in POLICY_KEY:
+        raise ValueError(f"{path}: the policy's metadata is incomplete (needs algorithm, in_dim, hidden, delay)")
     if action_spec is None:
         action_spec = FreeFloatingEnv().action_spec
     actor = make_actor(POLICY_KEY[meta["algorithm"]], meta["in_dim"], action_spec, hidden=tuple(meta["hidden"]))
-    actor.load_state_dict(blob["state_dict"])
+    try:
+        actor.load_state_dict(blob["state_dict"])
+    except (RuntimeError, KeyError, TypeError) as e:
+        raise ValueError(f"{path}: the weights do not fit the network its metadata describes ({str(e)[:200]})") from None
     return actor, meta
 
 
