@@ -46,9 +46,9 @@ def main(argv=None):
     import bsac_freefloating as recipe
 
     out = tempfile.mkdtemp(prefix="profile_training_")
-    argv_ = ["--total-frames", str(args.frames), "--init-random-frames", str(args.random_frames),
-             "--eval-every", str(10 * args.frames), "--checkpoint-every", str(10 * args.frames),
-             "--final-eval-episodes", "2", "--out-dir", out]
+    argv_ = [f"collector.total_frames={args.frames}", f"collector.init_random_frames={args.random_frames}",
+             f"eval.every={10 * args.frames}", f"run.checkpoint_every={10 * args.frames}",
+             "eval.final_episodes=2", f"run.out_dir={out}", "run.if_exists=overwrite"]
     prof = cProfile.Profile()
     prof.enable()
     recipe.main(argv_)

@@ -1,13 +1,13 @@
 """The split sweep of Fig. 7: BSAC trained with the round trip fixed and d_o varied.
 
-Takes one training run per split (each made by ``bsac_freefloating.py --obs-delay K``),
+Takes one training run per split (each made by ``bsac_freefloating.py delay.obs=K``),
 evaluates each run's policy at ``--frames`` env steps on held-out seeded episodes under
 the split it was trained for, and writes a CSV, a markdown table beside the paper's
 reading of Fig. 7 and a PNG (returns over training per d_o; held-out return and success
 against d_o).
 
     for K in 0 1 2 3 4 5 6; do
-        python recipes/bsac_freefloating.py --obs-delay $K --total-frames 70000 --out-dir runs/bsac-d6-do$K-s0
+        python recipes/bsac_freefloating.py delay.obs=$K collector.total_frames=70000 run.out_dir=runs/bsac-d6-do$K-s0
     done
     python recipes/do_sweep.py runs/bsac-d6-do{0,1,2,3,4,5,6}-s0 --frames 70000 --episodes 100 \
         --seed 31337 --out results/do_sweep

@@ -12,10 +12,9 @@ n_jobs).
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
-from torchrl_teleop.run_folder import folder_state
+from torchrl_teleop.run_folder import folder_state, read_json
 
 SCENARIOS = ["c-2", "c-4", "c-6", "c-8", "r-2", "r-4", "r-6", "r-8"]
 ALGORITHMS = ["bsac", "sacas", "mapping"]
@@ -41,7 +40,7 @@ def status(root: Path, seeds, scenarios, algorithms, total_frames: int = 70_000,
         state, frames = folder_state(d)
         wall = None
         if state == "done":
-            ev = json.loads((d / "eval.json").read_text())
+            ev = read_json(d / "eval.json")
             wall = ev.get("wall_s")
             if "imported_from" not in ev and wall:
                 walls.append(wall)

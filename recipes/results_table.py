@@ -66,7 +66,7 @@ def main(argv=None):
         delay = DelayConfig(**meta["delay"])
         res = evaluate(actor, delay, meta["algorithm"], episodes=args.episodes, seed=args.seed)
         steps, minutes = training_info(run, meta.get("frames"))
-        cmd = f"`python recipes/bsac_freefloating.py --evaluate {pol} --episodes {args.episodes} --seed {args.seed}`"
+        cmd = f"`python recipes/evaluate.py {pol} --episodes {args.episodes} --seed {args.seed}`"
         lines.append(
             f"| {NAMES.get(meta['algorithm'], meta['algorithm'])} | `{pol}` | {'none (delay-free)' if meta['algorithm'] == 'sac' else delay.describe()} | {meta.get('seed', '?')} | "
             f"{steps:,} | {'' if minutes is None else f'{minutes:.1f} min'} | {res['success_rate']:.2f} | "

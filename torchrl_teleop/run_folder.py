@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import csv
 import fcntl
+import json
 import os
 from pathlib import Path
 
@@ -37,6 +38,20 @@ def folder_state(path) -> tuple[str, int]:
     if (path / "checkpoint.pt").exists():
         return "partial", frames
     return "empty", 0
+
+
+def read_json(path) -> dict:
+    """A JSON file of a run folder; a corrupt one is a ValueError naming it."""
+    path = Path(path)
+    try:
+        obj = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise
+    except (ValueError, UnicodeDecodeError) as e:
+        raise ValueError(f"{path} is not valid JSON ({e}); remove it (and rerun) to evaluate the run again") from None
+    if not isinstance(obj, dict):
+        raise ValueError(f"{path} holds no JSON object")
+    return obj
 
 
 def last_logged_frames(metrics_csv) -> int:

@@ -1,0 +1,114 @@
+"""The grid as a Hydra multirun: a tiny grid through each launcher, and a rerun that skips
+finished cells, resumes partial ones from their checkpoints and starts the rest."""
+
+import importlib.util
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+RECIPE = ROOT / "recipes" / "bsac_freefloating.py"
+TINY = ["env.num_envs=2", "collector.frames_per_batch=50", "collector.init_random_frames=100",
+        "optim.batch_size=32", "network.hidden=32", "eval.every=150", "eval.episodes=2", "eval.final_episodes=2",
+        "run.checkpoint_every=100", "buffer.size=2000"]
+
+
+def _grid(tmp_path, *extra, root=None, timeout=900):
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"),
+           "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    frames = [] if any(e.startswith("collector.total_frames=") for e in extra) else ["collector.total_frames=300"]
+    cmd = [sys.executable, str(RECIPE), "-m", "+grid=fig5", f"run.root={root or tmp_path / 'grid'}", *TINY, *frames,
+           "seed=0", *extra]
+    p = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=timeout)
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    return p.stdout + p.stderr
+
+
+def _status():
+    spec = importlib.util.spec_from_file_location("grid_status", ROOT / "recipes" / "grid_status.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.mark.slow
+def test_grid_rerun_skips_finished_resumes_partial_and_starts_the_rest(tmp_path):
+    g = tmp_path / "grid"
+    out = _grid(tmp_path, "delay=c-2,r-2", "algorithm=bsac,sac")
+    cells = [g / "c-2" / "bsac-s0", g / "r-2" / "bsac-s0", g / "none" / "sac-s0"]
+    for c in cells:
+        assert (c / "eval.json").exists(), out
+    assert "none/sac-s0: finished (eval.json exists); skipped" in out  # SAC is trained once, under c-2
+    r2 = json.loads((cells[1] / "eval.json").read_text())["config"]
+    assert r2["delay"] == {"total": 2, "obs": None, "obs_jitter": 1, "action_jitter": 0, "initial": "zeros", "history": None}
+    assert json.loads((cells[2] / "eval.json").read_text())["config"]["delay"]["total"] == 0
+
+    st = _status().status(g, [0], ["c-2", "r-2"], ["bsac"], total_frames=300)
+    assert [r["state"] for r in st["rows"]] == ["done", "done", "done"]
+
+    # Make c-2 partial (a kill after its 200-frame checkpoint), r-2 never started; keep SAC finished.
+    import shutil
+    import torch
+
+    done_sac = (cells[2] / "eval.json").read_bytes()
+    shutil.rmtree(cells[1])
+    (cells[0] / "eval.json").unlink()
+    ckpt = torch.load(cells[0] / "checkpoint.pt", weights_only=True)
+    assert ckpt["frames"] == 300
+    partial = tmp_path / "partial"
+    _grid(tmp_path, "delay=c-2", "algorithm=bsac", "collector.total_frames=200", root=partial)
+    shutil.copy(partial / "c-2" / "bsac-s0" / "checkpoint.pt", cells[0] / "checkpoint.pt")
+    st = _status().status(g, [0], ["c-2", "r-2"], ["bsac"], total_frames=300)
+    assert [r["state"] for r in st["rows"]] == ["partial", "empty", "done"]
+
+    out = _grid(tmp_path, "delay=c-2,r-2", "algorithm=bsac,sac")
+    assert f"resumed {cells[0]} at 200 frames" in out
+    assert (cells[2] / "eval.json").read_bytes() == done_sac  # finished: untouched
+    assert json.loads((cells[1] / "eval.json").read_text())["frames"] == 300  # started and finished
+    ev = json.loads((cells[0] / "eval.json").read_text())
+    assert ev["frames"] == 300 and ev["updates"] == 250  # 200-frame checkpoint + 100 frames at UTD 1
+    st = _status().status(g, [0], ["c-2", "r-2"], ["bsac"], total_frames=300)
+    assert [r["state"] for r in st["rows"]] == ["done", "done", "done"]
+
+
+@pytest.mark.slow
+def test_grid_on_submitit_local_executor(tmp_path):
+    pytest.importorskip("hydra_plugins.hydra_submitit_launcher")
+    out = _grid(tmp_path, "delay=c-2,r-2", "algorithm=bsac", "hydra/launcher=submitit_local",
+                "hydra.launcher.timeout_min=15", "hydra.launcher.cpus_per_task=1")
+    for sc in ("c-2", "r-2"):
+        assert json.loads((tmp_path / "grid" / sc / "bsac-s0" / "eval.json").read_text())["frames"] == 300, out
+
+
+@pytest.mark.slow
+def test_grid_on_ray(tmp_path):
+    pytest.importorskip("ray", reason="Ray is in the [dev] and [ray] extras")
+    out = _grid(tmp_path, "delay=c-2,r-2", "algorithm=bsac", "hydra/launcher=ray",
+                "+hydra.launcher.init_kwargs.num_cpus=2", "+hydra.launcher.init_kwargs.include_dashboard=false")
+    for sc in ("c-2", "r-2"):
+        assert json.loads((tmp_path / "grid" / sc / "bsac-s0" / "eval.json").read_text())["frames"] == 300, out
+
+
+def test_status_lists_cells_in_grid_order_and_the_files_to_commit(tmp_path, capsys):
+    mod = _status()
+    root = tmp_path / "grid"
+    (root / "c-2" / "bsac-s0").mkdir(parents=True)
+    (root / "c-2" / "bsac-s0" / "eval.json").write_text(json.dumps({"wall_s": 600.0}))
+    (root / "c-2" / "bsac-s0" / "policy.pt").write_bytes(b"x")
+    (root / "c-2" / "bsac-s0" / "metrics.csv").write_text("frames\n70000\n")
+    (root / "c-2" / "sacas-s0").mkdir(parents=True)
+    (root / "c-2" / "sacas-s0" / "checkpoint.pt").write_bytes(b"x")
+    (root / "c-2" / "sacas-s0" / "metrics.csv").write_text("frames\n10000\n20000\n")
+    st = mod.main(["--root", str(root), "--seeds", "0", "--scenarios", "c-2", "--algorithms", "bsac", "sacas"])
+    printed = capsys.readouterr().out
+    assert [r["state"] for r in st["rows"]] == ["done", "partial", "empty"]
+    assert "20000 frames" in printed and "1 done, 1 partial, 1 not started, of 3 cells" in printed
+    # 600 s per cell; left: 50k frames of sacas + 70k of SAC at 2 side by side.
+    assert st["left_s"] == pytest.approx(600 * 120_000 / 70_000 / 2)
+    mod.main(["--root", str(root), "--seeds", "0", "--scenarios", "c-2", "--algorithms", "bsac", "sacas", "--finished"])
+    files = capsys.readouterr().out.split()
+    assert sorted(Path(f).name for f in files) == ["eval.json", "metrics.csv", "policy.pt"]
