@@ -60,7 +60,7 @@ register_configs()
 
 EVAL_COLUMNS = ["frames", "updates", "wall_s", "fps", "ups", "train_return", "train_success", "eval_success",
                 "eval_steps", "eval_return", "eval_collision", "loss_actor", "loss_qvalue", "loss_alpha", "alpha", "entropy"]
-TRAIN_COLUMNS = ["frames", "updates", "wall_s", "fps", "ups", "train_return", "train_success", "episodes",
+TRAIN_COLUMNS = ["frames", "updates", "wall_s", "fps", "ups", "train_return", "train_success", "train_length", "episodes",
                  "loss_actor", "loss_qvalue", "loss_alpha", "alpha", "entropy"]
 
 
@@ -181,6 +181,56 @@ def load_checkpoint(path: Path) -> dict:
     return ckpt
 
 
+def make_logger(cfg: DictConfig, out: Path):
+    """torchrl's logger of ``logger.backend`` under ``<run>/logs`` (None for ``none``);
+    wandb runs offline unless WANDB_MODE says otherwise, and never prompts."""
+    backend = cfg.logger.backend
+    if backend == "none":
+        return None
+    from torchrl.record.loggers import get_logger
+
+    kwargs = {}
+    if backend == "wandb":
+        os.environ.setdefault("WANDB_MODE", "offline")
+        os.environ.setdefault("WANDB_SILENT", "true")
+        kwargs["wandb_kwargs"] = {"project": "torchrl-teleop", "mode": os.environ["WANDB_MODE"], "dir": str(out),
+                                  "config": OmegaConf.to_container(cfg, resolve=True), "resume": "allow", "id": _run_id(out)}
+    if backend == "mlflow":
+        kwargs["tracking_uri"] = (out / "logs" / "mlruns").resolve().as_uri()
+    return get_logger(backend, logger_name=str(out / "logs"), experiment_name=out.name, **kwargs)
+
+
+def _run_id(out: Path) -> str:
+    import hashlib
+
+    return hashlib.sha1(str(out.resolve()).encode()).hexdigest()[:12]
+
+
+def log_scalars(logger, prefix: str, row: dict, step: int) -> None:
+    if logger is None:
+        return
+    for k, v in row.items():
+        if k == "frames":
+            continue
+        try:
+            v = float(v)
+        except (TypeError, ValueError):
+            continue
+        if v == v:  # not NaN
+            logger.log_scalar(f"{prefix}/{k}", v, step=step)
+
+
+def close_logger(logger) -> None:
+    for name in ("close", "finish"):
+        fn = getattr(logger, name, None)
+        if callable(fn):
+            fn()
+            return
+    exp = getattr(logger, "experiment", None)
+    if exp is not None and hasattr(exp, "finish"):
+        exp.finish()
+
+
 def pick_device(name: str) -> torch.device:
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
@@ -191,6 +241,7 @@ def pick_device(name: str) -> torch.device:
 def train(cfg: DictConfig, out: Path, resume: bool) -> dict:
     from torchrl.collectors import Collector
     from torchrl.data import LazyTensorStorage, ReplayBuffer
+    from torchrl.envs import RewardSum, StepCounter
 
     from torchrl_teleop.modules import make_actor, make_critic
     from torchrl_teleop.objectives import BSACLoss, BSACUpdater, bsac_keys
@@ -209,7 +260,10 @@ def train(cfg: DictConfig, out: Path, resume: bool) -> dict:
     # On resume the env seed moves on, so resumed episodes are fresh draws.
     env_seed = cfg.seed + (0 if ckpt is None else 1_000_003 * (ckpt["frames"] // fpb + 1))
     env_kwargs = {"obstacles": cfg.env.obstacle_layout, "C_obs": float(cfg.env.c_obs)} if cfg.env.obstacles else {}
-    env = make_env(algorithm, delay, num_envs=num_envs, seed=env_seed, env_kwargs=env_kwargs)
+    # Episode returns and lengths come from torchrl's RewardSum and StepCounter (on the
+    # agent's side of the link, where the reward arrives).
+    env = make_env(algorithm, delay, num_envs=num_envs, seed=env_seed, env_kwargs=env_kwargs,
+                   transforms_after=(RewardSum(), StepCounter()))
 
     # ---------------------------------------------------------------- networks and loss
     pkey = POLICY_KEY[algorithm]
@@ -247,14 +301,7 @@ def train(cfg: DictConfig, out: Path, resume: bool) -> dict:
     keep = frames if ckpt is not None else None
     eval_log = CsvLog(out / "metrics.csv", EVAL_COLUMNS if cfg.env.obstacles else [c for c in EVAL_COLUMNS if c != "eval_collision"], keep)
     train_log = CsvLog(out / "train_metrics.csv", TRAIN_COLUMNS, keep)
-    wandb_run = None
-    if cfg.logger.backend == "wandb":
-        os.environ.setdefault("WANDB_MODE", "offline")
-        os.environ.setdefault("WANDB_SILENT", "true")
-        import wandb
-
-        wandb_run = wandb.init(project="torchrl-teleop", config=OmegaConf.to_container(cfg, resolve=True), dir=str(out),
-                               mode=os.environ["WANDB_MODE"], name=out.name, resume="allow")
+    logger = make_logger(cfg, out)
 
     remaining = total_frames - frames
     if remaining <= 0:
@@ -302,8 +349,7 @@ def train(cfg: DictConfig, out: Path, resume: bool) -> dict:
         actor.to(device).train()
         return res
 
-    ep_returns, ep_success = [], []
-    running_return = torch.zeros(num_envs)
+    ep_returns, ep_success, ep_lengths = [], [], []
     next_eval = (frames // cfg.eval.every + 1) * cfg.eval.every
     next_ckpt = (frames // cfg.run.checkpoint_every + 1) * cfg.run.checkpoint_every
     next_train_log = (frames // cfg.logger.train_every + 1) * cfg.logger.train_every
@@ -317,23 +363,19 @@ def train(cfg: DictConfig, out: Path, resume: bool) -> dict:
 
     def recent():
         return {"train_return": float(np.mean(ep_returns[-20:])) if ep_returns else float("nan"),
-                "train_success": float(np.mean(ep_success[-20:])) if ep_success else float("nan")}
+                "train_success": float(np.mean(ep_success[-20:])) if ep_success else float("nan"),
+                "train_length": float(np.mean(ep_lengths[-20:])) if ep_lengths else float("nan")}
 
     for batch in collector or ():
         n = batch.numel()
         frames += n
         win_frames += n
-        # Episode statistics from the collected rows (returns are summed per env across batches).
-        r = batch["next", "reward"].reshape(num_envs, -1).cpu()
-        dn = batch["next", "done"].reshape(num_envs, -1).cpu()
-        sc = batch["next", "success"].reshape(num_envs, -1).cpu()
-        for i in range(num_envs):
-            for t in range(r.shape[1]):
-                running_return[i] += r[i, t]
-                if dn[i, t]:
-                    ep_returns.append(running_return[i].item())
-                    ep_success.append(bool(sc[i, t]))
-                    running_return[i] = 0.0
+        # Finished episodes of the batch, env by env (RewardSum carries returns across batches).
+        nxt = batch["next"]
+        dn = nxt["done"].reshape(num_envs, -1).cpu()
+        ep_returns.extend(nxt["episode_reward"].reshape(num_envs, -1).cpu()[dn].tolist())
+        ep_success.extend(nxt["success"].reshape(num_envs, -1).cpu()[dn].tolist())
+        ep_lengths.extend(nxt["step_count"].reshape(num_envs, -1).cpu()[dn].tolist())
         rb.extend(batch.reshape(-1).select(*store_keys))
         if frames >= cfg.collector.init_random_frames and len(rb) >= cfg.optim.batch_size:
             n_up = max(1, int(round(cfg.optim.utd * n)))
@@ -356,8 +398,7 @@ def train(cfg: DictConfig, out: Path, resume: bool) -> dict:
             row = {"frames": frames, "updates": updates, "wall_s": time.time() - t_start, "fps": last.get("fps", float("nan")),
                    "ups": last.get("ups", float("nan")), **recent(), "episodes": len(ep_returns), **losses}
             train_log.log(row)
-            if wandb_run is not None:
-                wandb_run.log({f"train/{k}": float(v) for k, v in row.items() if k != "frames"}, step=frames)
+            log_scalars(logger, "train", row, frames)
         if frames >= next_eval or frames >= total_frames:
             next_eval += cfg.eval.every
             ev = run_eval(cfg.eval.episodes, seed=10_000 + frames)
@@ -369,8 +410,7 @@ def train(cfg: DictConfig, out: Path, resume: bool) -> dict:
                 row["eval_collision"] = ev["collision_rate"]  # episodes with any contact
             row.update(losses)
             eval_log.log(row)
-            if wandb_run is not None:
-                wandb_run.log({f"eval/{k}": float(v) for k, v in row.items() if k.startswith("eval_")}, step=frames)
+            log_scalars(logger, "eval", {k: v for k, v in row.items() if k.startswith("eval_")}, frames)
             tqdm.write(f"[{frames:>7} frames | {elapsed / 60:5.1f} min] eval success {ev['success_rate']:.2f}, "
                        f"steps {ev['steps_mean']:.1f}, return {ev['return_mean']:.1f}, alpha {row.get('alpha', float('nan')):.3g}",
                        file=sys.stdout)
@@ -393,8 +433,8 @@ def train(cfg: DictConfig, out: Path, resume: bool) -> dict:
           f"{final['episodes']} episodes (seed {cfg.eval.final_seed}): success {final['success_rate']:.2f}, "
           f"steps {final['steps_mean']:.1f} +/- {final['steps_std']:.1f}")
     print(f"policy: {out / 'policy.pt'}")
-    if wandb_run is not None:
-        wandb_run.finish()
+    log_scalars(logger, "final", {k: final[k] for k in ("success_rate", "steps_mean", "return_mean")}, frames)
+    close_logger(logger)
     env.close()
     return final
 

@@ -220,3 +220,20 @@ def test_evaluate_records_the_link_a_delay_free_policy_ran_under(evaluate_script
     assert evaluate_script.main([pol, "--episodes", "2"])["delay"] is None
     res = evaluate_script.main([pol, "--episodes", "2", "--delay", "4"])
     assert res["delay"]["delay"] == 4 and res["delay"]["obs_delay"] == 2
+
+
+@pytest.mark.parametrize("backend", ["csv", "wandb", "tensorboard"])
+def test_recipe_logs_through_torchrl_loggers(tmp_path, recipe, backend):
+    if backend == "tensorboard":
+        pytest.importorskip("tensorboard")
+    out = tmp_path / "run"
+    recipe.main([f"logger.backend={backend}", "collector.total_frames=150", f"run.out_dir={out}", *SMALL])
+    logs = out / "logs"
+    if backend == "csv":
+        scalars = logs / out.name / "scalars"
+        for name in ("eval/eval_success", "train/loss_qvalue", "train/updates", "final/success_rate"):
+            assert (scalars / f"{name}.csv").stat().st_size > 0, name
+    elif backend == "wandb":
+        assert list(out.rglob("wandb/offline-run-*"))  # offline by default, no prompt
+    else:
+        assert list(logs.rglob("events.out.tfevents.*"))

@@ -31,7 +31,7 @@ RECIPE_DIR = Path(__file__).resolve().parents[1] / "recipes"
 #: The scenarios registered in the ``delay`` group.
 SCENARIO_DELAYS = (2, 4, 6, 8, 10, 12)
 IF_EXISTS = ("error", "resume", "overwrite")
-LOGGERS = ("csv", "wandb", "tensorboard", "mlflow")
+LOGGERS = ("csv", "wandb", "tensorboard", "mlflow", "none")
 
 
 @dataclass
@@ -102,7 +102,7 @@ class RunSection:
 
 @dataclass
 class LoggerSection:
-    backend: str = "csv"  # csv | wandb (offline) | tensorboard | mlflow
+    backend: str = "csv"  # torchrl's logger under <run>/logs: csv | wandb (offline) | tensorboard | mlflow | none
     train_every: int = 1_000  # frames between training-metric rows
 
 
@@ -171,6 +171,12 @@ def validate(cfg: DictConfig) -> DictConfig:
         _bad("algorithm", cfg.algorithm, str(list(ALGORITHMS)))
     if cfg.logger.backend not in LOGGERS:
         _bad("logger.backend", cfg.logger.backend, str(list(LOGGERS)))
+    if cfg.logger.backend in ("tensorboard", "mlflow"):
+        import importlib.util
+
+        module = {"tensorboard": "tensorboard", "mlflow": "mlflow"}[cfg.logger.backend]
+        if importlib.util.find_spec(module) is None:
+            raise ValueError(f"logger.backend={cfg.logger.backend!r} needs the {module} package: pip install {module}")
     if cfg.run.if_exists not in IF_EXISTS:
         _bad("run.if_exists", cfg.run.if_exists, str(list(IF_EXISTS)))
     dev = cfg.run.device
