@@ -6,6 +6,7 @@ import pytest
 
 import torchrl_teleop.envs.free_floating
 import torchrl_teleop.envs.gym
+import torchrl_teleop.configs
 import torchrl_teleop.envs
 import torchrl_teleop.envs._obstacles
 import torchrl_teleop.experiment
@@ -14,6 +15,7 @@ import torchrl_teleop.pretrained
 
 
 @pytest.mark.parametrize("module", [
+    torchrl_teleop.configs,
     torchrl_teleop.envs,
     torchrl_teleop.envs._obstacles,
     torchrl_teleop.envs.free_floating,
