@@ -1,0 +1,106 @@
+"""recipes/render_rollout.py: any scenario (faults, obstacles), policies by file or by
+shipped name, the old flags unchanged."""
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import imageio.v2 as imageio
+import pytest
+import torch
+
+from torchrl_teleop import pretrained
+from torchrl_teleop.transforms import BaseMass, CommInterruption, ObservationNoise, PacketLoss, PeriodicJointFailure
+
+ROOT = Path(__file__).resolve().parents[1]
+FAST = ["--steps", "6", "--every", "3", "--size", "48"]
+
+
+def _recipe():
+    spec = importlib.util.spec_from_file_location("render_rollout", ROOT / "recipes" / "render_rollout.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.fixture(scope="module")
+def recipe():
+    return _recipe()
+
+
+def test_a_shipped_policy_by_name_under_faults(recipe, tmp_path):
+    out = tmp_path / "loss.gif"
+    frames = recipe.main(["--name", "bsac_d6", "--packet-loss", "0.5", "--blackout", "5", "--base-mass", "30",
+                          "--out", str(out), *FAST])
+    assert len(frames) == 2 + 8  # t = 1, 4, then the last frame held
+    assert out.exists() and len(imageio.mimread(out)) >= 2  # the GIF writer merges the held copies
+    assert frames[0].shape == (48, 48, 3)
+
+
+def test_the_scenario_env(recipe):
+    args = recipe.parse_args(["--name", "bsac_d6", "--packet-loss", "0.5", "--blackout", "5", "--base-mass", "30",
+                              "--joint-failure", "10", "--joints", "0,2", "--obs-noise", "0.01", "--out", "x.gif"])
+    env, actor, label, scenario = recipe.build(args)
+    ts = list(env.transform)
+    kinds = [type(t) for t in ts]
+    # robot-side faults before the link, downlink faults after it (as evaluate_robustness.py puts them)
+    assert kinds[:3] == [BaseMass, PeriodicJointFailure, ObservationNoise]
+    assert kinds[-2:] == [PacketLoss, CommInterruption]
+    assert ts[-2].prob == 0.5 and ts[-1].duration == 5 and list(ts[1].joints) == [0, 2]
+    pretrained.check_env("bsac_d6", env)  # the policy's own link
+    env.reset()
+    assert torch.allclose(env.base_env.base_mass(), torch.tensor(30.0))
+    assert label == "bsac d=6" and "packet loss 0.5" in scenario and "blackout 5/20" in scenario
+
+
+@pytest.mark.parametrize("flags, obstacles", [
+    (["--name", "bsac_d6_obstacles"], "side"),  # as trained
+    (["--name", "bsac_d6_obstacles", "--obstacles", "0"], False),
+    (["--name", "bsac_d6_obstacles", "--obstacle-layout", "beyond"], "beyond"),
+    (["--policy", "results/bsac_d6_policy.pt"], None),
+    (["--policy", "results/bsac_d6_policy.pt", "--obstacles", "1"], True),  # the old flag: the side layout
+])
+def test_obstacle_flags(recipe, flags, obstacles):
+    from torchrl_teleop.envs._obstacles import resolve_obstacles
+
+    env, *_ = recipe.build(recipe.parse_args([*flags, "--out", "x.gif"]))
+    assert env.base_env.cfg.obstacles == resolve_obstacles(obstacles)
+
+
+def test_the_existing_flags_still_work(recipe, tmp_path):
+    out = tmp_path / "scripted.gif"
+    recipe.main(["--scripted", "--obstacles", "1", "--out", str(out), *FAST])
+    assert out.exists()
+    out = tmp_path / "policy.gif"
+    recipe.main(["--policy", str(ROOT / "results" / "sac_d6_policy.pt"), "--seed", "3", "--out", str(out), *FAST])
+    assert out.exists()
+
+
+@pytest.mark.parametrize("flags, message", [
+    (["--name", "bsac_d6", "--packet-loss", "1.5"], "prob=1.5"),
+    (["--scripted", "--base-mass", "30"], "fault flags need a policy"),
+    (["--name", "bsac_d6", "--joints", "first"], "--joints='first'"),
+    (["--name", "bsac_d6", "--out", "x.png"], "must end in .gif or .mp4"),
+])
+def test_bad_flags(recipe, capsys, flags, message):
+    argv = flags if "--out" in flags else [*flags, "--out", "x.gif"]
+    with pytest.raises(SystemExit):
+        recipe.parse_args(argv)
+    assert message in capsys.readouterr().err
+
+
+def test_unknown_name(recipe):
+    with pytest.raises(SystemExit, match=r"--name: name='bsac_d9' is not a shipped policy; allowed values"):
+        recipe.build(recipe.parse_args(["--name", "bsac_d9", "--out", "x.gif"]))
+
+
+def test_mp4_without_ffmpeg_says_what_to_install(recipe, tmp_path):
+    pytest.importorskip("PIL")
+    try:
+        import imageio_ffmpeg  # noqa: F401
+        pytest.skip("imageio-ffmpeg is installed")
+    except ImportError:
+        pass
+    with pytest.raises(SystemExit, match="imageio-ffmpeg"):
+        recipe.main(["--name", "sac_d6", "--out", str(tmp_path / "a.mp4"), *FAST])
