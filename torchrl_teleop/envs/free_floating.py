@@ -22,11 +22,9 @@ from ._sim import N_JOINTS, OBS_DIM, FreeFloatingSim, RewardWeights, SimConfig
 #: - ``"beyond"``: 0.11 m to either side and 0.09 m beyond the target (away from the base),
 #:   where the folded arm's end effector often starts: reaching the target means passing a
 #:   0.12 m gate between them. A harder variant.
-OBSTACLE_LAYOUTS = {
-    "side": ((-0.12, 0.0, 0.0, 0.05), (0.12, 0.0, 0.0, 0.05)),
-    "beyond": ((-0.11, -0.09, 0.0, 0.05), (0.11, -0.09, 0.0, 0.05)),
-}
-DEFAULT_OBSTACLES = OBSTACLE_LAYOUTS["side"]
+#: (The table itself lives in the torch-free ``_obstacles`` module, which the Gymnasium
+#: front end reads.)
+from ._obstacles import DEFAULT_OBSTACLES, OBSTACLE_LAYOUTS  # noqa: E402
 
 _INFO_KEYS = ("distance", "r_task", "r_constraint", "r_terminal")
 _FLAG_KEYS = ("success", "collision")
