@@ -181,6 +181,20 @@ def load_checkpoint(path: Path) -> dict:
     return ckpt
 
 
+def init_actor(actor, path: str, algorithm: str, in_dim: int, hidden) -> None:
+    """Starts ``actor`` from a policy file's weights (``run.init_policy``), which must read
+    the same input with the same network."""
+    from torchrl_teleop.experiment import load_policy
+
+    src, meta = load_policy(path)
+    if POLICY_KEY[meta["algorithm"]] != POLICY_KEY[algorithm] or meta["in_dim"] != in_dim or tuple(meta["hidden"]) != tuple(hidden):
+        raise ValueError(f"run.init_policy={path}: a {meta['algorithm']} policy reading {meta['in_dim']} values with hidden "
+                         f"{meta['hidden']}; this run's actor reads {in_dim} values ({POLICY_KEY[algorithm]}) with hidden "
+                         f"{list(hidden)}")
+    actor.load_state_dict(src.state_dict())
+    print(f"actor initialised from {path} ({meta['algorithm']}, {meta.get('frames')} frames)")
+
+
 def make_logger(cfg: DictConfig, out: Path):
     """torchrl's logger of ``logger.backend`` under ``<run>/logs`` (None for ``none``);
     wandb runs offline unless WANDB_MODE says otherwise, and never prompts."""
@@ -260,6 +274,8 @@ def train(cfg: DictConfig, out: Path, resume: bool) -> dict:
     # On resume the env seed moves on, so resumed episodes are fresh draws.
     env_seed = cfg.seed + (0 if ckpt is None else 1_000_003 * (ckpt["frames"] // fpb + 1))
     env_kwargs = {"obstacles": cfg.env.obstacle_layout, "C_obs": float(cfg.env.c_obs)} if cfg.env.obstacles else {}
+    if cfg.env.obstacles and cfg.env.terminate_on_collision:
+        env_kwargs["terminate_on_collision"] = True
     # Episode returns and lengths come from torchrl's RewardSum and StepCounter (on the
     # agent's side of the link, where the reward arrives).
     env = make_env(algorithm, delay, num_envs=num_envs, seed=env_seed, env_kwargs=env_kwargs,
@@ -283,6 +299,8 @@ def train(cfg: DictConfig, out: Path, resume: bool) -> dict:
     updater = BSACUpdater(loss, lr=cfg.optim.lr, tau=cfg.optim.tau)
     store_keys = list(dict.fromkeys(loss.in_keys))
 
+    if cfg.run.init_policy and ckpt is None:
+        init_actor(actor, cfg.run.init_policy, algorithm, in_dim, hidden)
     rb = ReplayBuffer(storage=LazyTensorStorage(cfg.buffer.size, device=device), batch_size=cfg.optim.batch_size)
     frames, updates, elapsed = 0, 0, 0.0
     if ckpt is not None:

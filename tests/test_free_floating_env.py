@@ -473,3 +473,21 @@ def test_render_rgb_headless():
         pytest.skip(f"no headless GL: {err}")
     assert frame.shape == (64, 64, 3) and frame.dtype == np.uint8
     assert frame.std() > 1.0
+
+
+def test_terminate_on_collision_ends_the_episode_at_the_first_contact():
+    from torchrl_teleop.envs import FreeFloatingSim, SimConfig
+
+    # A layout towards the base, checked off at reset: about a third of the robots start in contact.
+    layout = ((-0.11, 0.09, 0, 0.05), (0.11, 0.09, 0, 0.05))
+    outs = {}
+    for flag in (False, True):
+        sim = FreeFloatingSim(SimConfig(num_envs=64, obstacles=layout, obstacle_clearance=None,
+                                        terminate_on_collision=flag), seed=3)
+        outs[flag] = sim.step(np.zeros((64, 3)))
+    hit = outs[True]["collision"]
+    assert hit.any() and not hit.all()
+    assert not (outs[False]["terminated"] & ~outs[False]["success"]).any()
+    assert (outs[True]["terminated"] == (outs[True]["success"] | hit)).all()
+    assert not (outs[True]["truncated"] & outs[True]["terminated"]).any()
+    np.testing.assert_array_equal(outs[True]["reward"], outs[False]["reward"])  # the same step, the same penalty

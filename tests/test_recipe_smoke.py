@@ -237,3 +237,22 @@ def test_recipe_logs_through_torchrl_loggers(tmp_path, recipe, backend):
         assert list(out.rglob("wandb/offline-run-*"))  # offline by default, no prompt
     else:
         assert list(logs.rglob("events.out.tfevents.*"))
+
+
+def test_init_policy_starts_the_actor_from_a_policy_file(tmp_path, recipe):
+    from torchrl_teleop.experiment import load_policy
+
+    src = ROOT / "results" / "bsac_d6_policy.pt"
+    with pytest.raises(ValueError, match="run.init_policy"):
+        recipe.main([f"run.init_policy={src}", "collector.total_frames=150", f"run.out_dir={tmp_path / 'a'}", *SMALL])
+    out = tmp_path / "b"
+    recipe.main([f"run.init_policy={src}", "optim.lr=1e-12", "collector.total_frames=150", f"run.out_dir={out}",
+                 *SMALL, "network.hidden=256"])
+    a, _ = load_policy(src)
+    b, _ = load_policy(out / "policy.pt")
+    for (k, x), (_, y) in zip(a.state_dict().items(), b.state_dict().items()):
+        torch.testing.assert_close(x, y, atol=1e-6, rtol=0, msg=k)
+    with pytest.raises(ValueError, match="init_policy"):
+        recipe.main([f"run.init_policy={tmp_path / 'none.pt'}", f"run.out_dir={tmp_path / 'c'}"])
+    with pytest.raises(ValueError, match="terminate_on_collision"):
+        recipe.main(["env.terminate_on_collision=true", f"run.out_dir={tmp_path / 'd'}"])

@@ -52,6 +52,7 @@ class EnvSection:
     obstacles: bool = False  # the obstacle task (two spheres near the target)
     obstacle_layout: str = "side"  # torchrl_teleop.envs.OBSTACLE_LAYOUTS
     c_obs: float = -1.0  # collision penalty per contact step (Eq. 9), with obstacles only
+    terminate_on_collision: bool = False  # with obstacles: the first contact ends the episode
 
 
 @dataclass
@@ -94,6 +95,7 @@ class RunSection:
     out_dir: str = ""  # "": runs/<algorithm>-<scenario>-s<seed>, or the grid layout under root
     root: str = ""  # non-empty: the grid layout <root>/<scenario>/<algorithm>-s<seed>
     resume: str = ""  # a run folder to continue (its stored config is used)
+    init_policy: str = ""  # a policy file whose actor weights start the training (fine-tuning)
     if_exists: str = "error"  # a folder that holds a run: error | resume | overwrite
     checkpoint_every: int = 10_000
     threads: int = 1
@@ -219,6 +221,10 @@ def validate(cfg: DictConfig) -> DictConfig:
         raise ValueError(f"collector.total_frames={cfg.collector.total_frames} performs no gradient update: updates "
                          f"start once init_random_frames ({cfg.collector.init_random_frames}) and optim.batch_size "
                          f"({cfg.optim.batch_size}) frames are collected")
+    if cfg.run.init_policy and not Path(cfg.run.init_policy).is_file():
+        raise ValueError(f"run.init_policy={cfg.run.init_policy!r} is not a file (a policy.pt to start the actor from)")
+    if cfg.env.terminate_on_collision and not cfg.env.obstacles:
+        raise ValueError("env.terminate_on_collision=true needs the obstacle task (env.obstacles=true)")
     delay_config(cfg)  # validates the link
     return cfg
 

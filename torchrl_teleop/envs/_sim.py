@@ -90,6 +90,8 @@ class SimConfig:
     # (joint angles, velocities, target) whose spheres would touch the robot is redrawn.
     # None: no check.
     obstacle_clearance: float | None = 0.02
+    # End the episode (terminated, no success) at the first contact with an obstacle.
+    terminate_on_collision: bool = False
     physics_threads: int = 1  # threads stepping the robots (mj_step releases the GIL)
     reward: RewardWeights = field(default_factory=RewardWeights)
 
@@ -276,6 +278,9 @@ class FreeFloatingSim:
         out["observation"] = obs
         out["truncated"] = (self.steps >= self.cfg.max_episode_steps) & ~out["success"]
         out["terminated"] = out["success"].copy()
+        if self.cfg.terminate_on_collision:
+            out["terminated"] |= out["collision"]
+            out["truncated"] &= ~out["terminated"]
         return out
 
     def _physics(self, idx, action):

@@ -63,6 +63,8 @@ class FreeFloatingEnv(EnvBase):
             the spheres and the robot at reset: an initial state (joint angles,
             velocities and target) whose spheres would touch the robot is redrawn, so
             that no episode starts in contact. ``None`` turns the check off.
+        terminate_on_collision: with obstacles, end the episode at the first contact
+            (``terminated``, no success; the step still pays ``C_obs``).
         physics_threads: threads that step the robots of a batch in parallel (MuJoCo
             releases the GIL while it steps); 1 steps them in the calling thread.
         seed: seed of the reset distribution.
@@ -111,6 +113,7 @@ class FreeFloatingEnv(EnvBase):
         qvel_noise: float = 0.005,
         obstacles=False,
         obstacle_clearance: float | None = 0.02,
+        terminate_on_collision: bool = False,
         physics_threads: int = 1,
         seed: int | None = None,
         device="cpu",
@@ -140,6 +143,7 @@ class FreeFloatingEnv(EnvBase):
             qvel_noise=qvel_noise,
             obstacles=tuple(tuple(o) for o in obstacles),
             obstacle_clearance=obstacle_clearance,
+            terminate_on_collision=bool(terminate_on_collision),
             physics_threads=physics_threads,
             reward=RewardWeights(w1, w2, w3, w4, C, C_obs),
         )
