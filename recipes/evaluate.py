@@ -18,7 +18,6 @@ collision rate; ``--json`` writes them with the link the policy actually ran und
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import time
 from dataclasses import asdict

@@ -1,8 +1,6 @@
 """recipes/do_sweep.py (Fig. 7): picks each run's policy, evaluates it under its own split."""
 
 import csv
-import importlib.util
-import sys
 from pathlib import Path
 
 import pytest
@@ -10,16 +8,13 @@ import torch
 
 from torchrl_teleop.experiment import POLICY_KEY, DelayConfig, evaluate, load_policy, make_env, save_policy
 from torchrl_teleop.modules import make_actor
+from _recipes import load_recipe
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def _sweep():
-    spec = importlib.util.spec_from_file_location("do_sweep", ROOT / "recipes" / "do_sweep.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod
-    spec.loader.exec_module(mod)
-    return mod
+    return load_recipe("do_sweep")
 
 
 def _fake_run(root: Path, obs_delay: int, delay: int = 6, seed: int = 0) -> Path:

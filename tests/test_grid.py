@@ -1,7 +1,6 @@
 """The grid as a Hydra multirun: a tiny grid through each launcher, and a rerun that skips
 finished cells, resumes partial ones from their checkpoints and starts the rest."""
 
-import importlib.util
 import json
 import os
 import subprocess
@@ -9,6 +8,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from _recipes import load_recipe
 
 ROOT = Path(__file__).resolve().parents[1]
 RECIPE = ROOT / "recipes" / "bsac_freefloating.py"
@@ -29,10 +29,7 @@ def _grid(tmp_path, *extra, root=None, timeout=900):
 
 
 def _status():
-    spec = importlib.util.spec_from_file_location("grid_status", ROOT / "recipes" / "grid_status.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_recipe("grid_status")
 
 
 @pytest.mark.slow

@@ -2,35 +2,26 @@
 evaluation, and the run folder's rules (refuse, skip, resume, overwrite)."""
 
 import csv
-import importlib.util
 import json
 import pickle
 import shutil
-import sys
 from pathlib import Path
 
 import pytest
 import torch
+from _recipes import load_recipe
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _load(name):
-    spec = importlib.util.spec_from_file_location(name, ROOT / "recipes" / f"{name}.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod
-    spec.loader.exec_module(mod)
-    return mod
-
-
 @pytest.fixture(scope="module")
 def recipe():
-    return _load("bsac_freefloating")
+    return load_recipe("bsac_freefloating")
 
 
 @pytest.fixture(scope="module")
 def evaluate_script():
-    return _load("evaluate")
+    return load_recipe("evaluate")
 
 
 SMALL = ["env.num_envs=2", "collector.frames_per_batch=50", "collector.init_random_frames=100", "optim.batch_size=32",

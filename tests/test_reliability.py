@@ -15,6 +15,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from _recipes import load_recipe
 
 ROOT = Path(__file__).resolve().parents[1]
 RECIPE = ROOT / "recipes" / "bsac_freefloating.py"
@@ -99,13 +100,7 @@ def test_kill_during_a_checkpoint_write_then_resume(tmp_path):
 
 @pytest.fixture(scope="module")
 def recipe():
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("bsac_freefloating_rel", RECIPE)
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod
-    spec.loader.exec_module(mod)
-    return mod
+    return load_recipe("bsac_freefloating", "bsac_freefloating_rel")
 
 
 @pytest.fixture(scope="module")
@@ -161,11 +156,7 @@ def test_corrupt_config_is_one_clear_error_naming_the_file(tmp_path, recipe, fin
 
 
 def test_status_names_a_corrupt_eval_file(tmp_path):
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("grid_status_rel", ROOT / "recipes" / "grid_status.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = load_recipe("grid_status", "grid_status_rel")
     cell = tmp_path / "c-2" / "bsac-s0"
     cell.mkdir(parents=True)
     (cell / "eval.json").write_text("{truncated")

@@ -1,8 +1,6 @@
 """recipes/render_rollout.py: any scenario (faults, obstacles), policies by file or by
 shipped name, the old flags unchanged."""
 
-import importlib.util
-import sys
 from pathlib import Path
 
 import imageio.v2 as imageio
@@ -11,17 +9,14 @@ import torch
 
 from torchrl_teleop import pretrained
 from torchrl_teleop.transforms import BaseMass, CommInterruption, ObservationNoise, PacketLoss, PeriodicJointFailure
+from _recipes import load_recipe
 
 ROOT = Path(__file__).resolve().parents[1]
 FAST = ["--steps", "6", "--every", "3", "--size", "48"]
 
 
 def _recipe():
-    spec = importlib.util.spec_from_file_location("render_rollout", ROOT / "recipes" / "render_rollout.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod
-    spec.loader.exec_module(mod)
-    return mod
+    return load_recipe("render_rollout")
 
 
 @pytest.fixture(scope="module")

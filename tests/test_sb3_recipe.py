@@ -1,13 +1,12 @@
 """recipes/sb3_sac_delayed.py: SB3's SAC trains on FreeFloating-v0 through DelayWrapper,
 saves, reloads and evaluates."""
 
-import importlib.util
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from _recipes import load_recipe
 
 pytest.importorskip("stable_baselines3")
 
@@ -15,11 +14,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def _recipe():
-    spec = importlib.util.spec_from_file_location("sb3_sac_delayed", ROOT / "recipes" / "sb3_sac_delayed.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod  # dataclasses look their module up there
-    spec.loader.exec_module(mod)
-    return mod
+    return load_recipe("sb3_sac_delayed")
 
 
 @pytest.mark.slow
