@@ -72,6 +72,15 @@ NAMES = {"jacobian": "generalized Jacobian on the late state", "predictive": "pr
 ROBUSTNESS_TABLES = ("base_mass", "periodic_joint_failure", "random_joint_failure", "observation_noise",
                      "packet_loss", "interruption", "action_noise", "mass_decay")
 DEFAULT_GRID = "gain=1.5,3,6;vmax=0.25,0.5;kd=3,6,12"
+#: ``--cases reduced``: every case of Tables IV (joint failures), V, VII and VIII, the
+#: extremes of III, VI and IX and the strongest decay of X (31 evaluations with the
+#: nominal case instead of 41), to keep the predictor's evaluation within its time budget.
+REDUCED_CASES = {
+    "III: 30", "III: 90", "V: 0.2", "V: 0.5", "V: 0.8", "VI: 0.01", "VI: 0.025",
+    "VII: 0.2", "VII: 0.5", "VII: 0.8", "VII: 1.0", "VIII: 5", "VIII: 10", "VIII: 15", "VIII: 20",
+    "IX: 0.2", "IX: 0.5", "X: 6",
+    *(f"IV: {j}, T1={t}" for j in ("joint 1", "joint 2", "joint 3", "joints 1,2,3") for t in (5, 10, 15)),
+}
 
 
 def fig5_scenarios() -> dict[str, DelayConfig]:
@@ -321,7 +330,9 @@ def run_evaluate(args, command):
     if "robustness" in groups:
         delay = DelayConfig(delay=6)
         scen = robustness_scenarios(delay, [delay.obs_delay])
-        subset = None if args.cases == "all" else {s.strip() for s in args.cases.split(";")}
+        subset = {"all": None, "reduced": REDUCED_CASES}.get(args.cases)
+        if subset is None and args.cases != "all":
+            subset = {s.strip() for s in args.cases.split(";")}
         done_nominal = False
         for sname in ROBUSTNESS_TABLES:
             s = scen[sname]
@@ -334,8 +345,6 @@ def run_evaluate(args, command):
                     done_nominal = True
                 elif subset is not None and label not in subset:
                     continue
-                kwargs = case.build(delay)
-                kwargs.pop("delay", None)
                 ref = bsac_rob.get((sname, case.label))
                 ctrls = [c for c in wanted if c != "mpc" or case.nominal]
                 for c in ctrls:
@@ -363,7 +372,8 @@ def main(argv=None):
     e.add_argument("--gains", default="results/classical/tuning.json", help="tuning.json written by the tune stage")
     e.add_argument("--controllers", default="jacobian,predictive,mpc")
     e.add_argument("--groups", default="fig5,robustness")
-    e.add_argument("--cases", default="all", help="robustness cases to run, ';'-separated labels such as 'IV: joint 1, T1=15' (default all)")
+    e.add_argument("--cases", default="all", help="robustness cases: all, reduced (REDUCED_CASES) or ';'-separated labels such as "
+                        "'IV: joint 1, T1=15' (default all)")
     e.add_argument("--bsac", default="results/bsac_d6_policy.pt",
                    help="a BSAC policy evaluated beside the controllers on the robustness cases ('' for none)")
     e.add_argument("--out", default="results/classical")
