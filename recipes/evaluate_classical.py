@@ -4,7 +4,9 @@ learned policies: tuning on training seeds, then the held-out evaluation.
     # 1. gains: one set per controller, chosen on training seeds 0-4 over all Fig. 5 scenarios
     python recipes/evaluate_classical.py tune --seeds 0,1,2,3,4 --episodes-per-seed 4 --out results/classical
     # 2. the held-out evaluation (seed 31337): Fig. 5 scenarios and the robustness cases of Tables III-X
-    python recipes/evaluate_classical.py evaluate --seed 31337 --episodes 100 --out results/classical
+    python recipes/evaluate_classical.py evaluate --seed 31337 --episodes 100 --cases reduced --out results/classical
+    # 3. (optional) redraw the figure from the CSV
+    python recipes/evaluate_classical.py plot --out results/classical
 
 The controllers (``torchrl_teleop.controllers``) are torchrl policies read by the
 very evaluator of the learned policies (``experiment.evaluate``: one batched env
@@ -237,35 +239,59 @@ def to_markdown(rows, header):
 
 
 def to_png(rows, title):
+    """Success rate (top) and mean steps (bottom) per case; one column per group."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    ctrls = [c for c in (*CONTROLLERS, "bsac") if any(r["controller"] == c for r in rows)]
     groups = [g for g in ("fig5", "robustness") if any(r["group"] == g for r in rows)]
-    fig, axes = plt.subplots(len(groups), 1, figsize=(14, 3.6 * len(groups)), squeeze=False)
-    for ax, g in zip(axes[:, 0], groups):
+    fig, axes = plt.subplots(2, len(groups), figsize=(7 + 9 * (len(groups) - 1), 7.5), squeeze=False,
+                             gridspec_kw={"width_ratios": [1 if g == "fig5" else 3 for g in groups]})
+    colors = {"jacobian": "C0", "predictive": "C1", "mpc": "C2", "bsac": "C3"}
+    for col, g in enumerate(groups):
         grows = [r for r in rows if r["group"] == g]
         cases = list(dict.fromkeys(r["case"] for r in grows))
-        w = 0.8 / len(ctrls)
-        for k, c in enumerate(ctrls):
-            by = {r["case"]: r for r in grows if r["controller"] == c}
-            xs = [i + (k - (len(ctrls) - 1) / 2) * w for i, case in enumerate(cases) if case in by]
-            ys = [by[case]["success_rate"] for case in cases if case in by]
-            ax.bar(xs, ys, width=w, label=NAMES[c], color=f"C{k}")
-        ax.set_xticks(range(len(cases)), cases, rotation=60 if g == "robustness" else 0, ha="right" if g == "robustness" else "center", fontsize=7)
-        ax.set_ylim(0, 1.05)
-        ax.set_ylabel("success rate")
-        ax.set_title("Fig. 5 scenarios" if g == "fig5" else "robustness cases (Tables III-X), constant delay 6", fontsize=9)
-        ax.grid(axis="y", alpha=0.3)
-        ax.legend(fontsize=7, ncol=len(ctrls))
+        ctrls = [c for c in (*CONTROLLERS, "bsac") if any(r["controller"] == c for r in grows)]
+        w = 0.8 / (len(ctrls) + (g == "fig5"))
+        for row_i, (metric, ref_i, ylabel) in enumerate((("success_rate", "bsac_ref_success", "success rate"),
+                                                         ("steps_mean", "bsac_ref_steps", "mean steps (failure = 250)"))):
+            ax = axes[row_i, col]
+            for k, c in enumerate(ctrls):
+                by = {r["case"]: r for r in grows if r["controller"] == c}
+                xs = [i + (k - (len(ctrls) - 1) / 2) * w for i, case in enumerate(cases) if case in by]
+                ys = [float(by[case][metric]) for case in cases if case in by]
+                ax.bar(xs, ys, width=w, label=NAMES[c], color=colors[c])
+            first = [next(r for r in grows if r["case"] == case) for case in cases]
+            refs = [(i, r[ref_i]) for i, r in enumerate(first) if r.get(ref_i) not in (None, "")]
+            if refs:
+                lab = "BSAC, committed (seed 31337)" if g == "fig5" else "BSAC, results/robustness (seed 0)"
+                ax.plot([i for i, _ in refs], [float(v) for _, v in refs], "k_", markersize=14, mew=2, label=lab)
+            ax.set_xticks(range(len(cases)), cases if row_i == 1 else [""] * len(cases),
+                          rotation=0 if g == "fig5" else 60, ha="center" if g == "fig5" else "right", fontsize=7)
+            if metric == "success_rate":
+                ax.set_ylim(0, 1.05)
+                ax.set_title("Fig. 5 scenarios" if g == "fig5" else "robustness cases (Tables III-X), constant delay 6",
+                             fontsize=9)
+                ax.legend(fontsize=6, loc="lower left")
+            ax.set_ylabel(ylabel, fontsize=8)
+            ax.grid(axis="y", alpha=0.3)
     fig.suptitle(title, fontsize=9)
     fig.tight_layout()
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110)
     plt.close(fig)
     return buf.getvalue()
+
+
+def read_rows(path):
+    """classical.csv back as rows (numbers as floats), for ``plot``."""
+    rows = []
+    for r in csv.DictReader(open(path)):
+        for k in ("success_rate", "steps_mean", "bsac_ref_success", "bsac_ref_steps"):
+            r[k] = None if r[k] == "" else float(r[k])
+        rows.append(r)
+    return rows
 
 
 def committed_bsac():
@@ -377,9 +403,16 @@ def main(argv=None):
     e.add_argument("--bsac", default="results/bsac_d6_policy.pt",
                    help="a BSAC policy evaluated beside the controllers on the robustness cases ('' for none)")
     e.add_argument("--out", default="results/classical")
+    pl = sub.add_parser("plot", help="redraw classical.png from classical.csv")
+    pl.add_argument("--out", default="results/classical")
+    pl.add_argument("--title", default="100 episodes per case, seed 31337; gains from tuning.json")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     command = shlex.join(["python", "recipes/evaluate_classical.py", *(sys.argv[1:] if argv is None else argv)])
+    if args.stage == "plot":
+        out = Path(args.out)
+        atomic_write_bytes(out / "classical.png", to_png(read_rows(out / "classical.csv"), args.title))
+        return
     if args.stage == "tune":
         if args.episodes_per_seed < 1:
             raise SystemExit(f"--episodes-per-seed={args.episodes_per_seed} must be >= 1")
