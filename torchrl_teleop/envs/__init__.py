@@ -4,6 +4,7 @@
 import gymnasium as _gym
 
 from ._sim import MODES, OBS_DIM, FreeFloatingSim, RewardWeights, SimConfig, model_dir, rotmat_to_rpy
+from .faults import BaseMass, BaseMassDecay
 from .free_floating import DEFAULT_OBSTACLES, OBSTACLE_LAYOUTS, FreeFloatingEnv
 from .gym import FreeFloatingGymEnv
 
@@ -15,6 +16,8 @@ if "FreeFloating-v0" not in _gym.registry:
     )
 
 __all__ = [
+    "BaseMass",
+    "BaseMassDecay",
     "DEFAULT_OBSTACLES",
     "FreeFloatingEnv",
     "FreeFloatingGymEnv",

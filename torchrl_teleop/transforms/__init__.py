@@ -14,6 +14,7 @@ Compose them in this order (see docs/keys.md for every key they write)::
 """
 
 from ._jitter import JitterSampler, ReplayJitter, UniformJitter
+from ._link import LinkFault
 from .action_delay import ActionDelay
 from .augment_state import AugmentState
 from .observation_delay import ObservationDelay
@@ -25,13 +26,12 @@ __all__ = [
     "JitterSampler",
     "UniformJitter",
     "ReplayJitter",
+    "LinkFault",
 ]
 
 # Fault and noise scenarios (the paper's robustness tables), see faults.py.
 from .faults import (  # noqa: E402
     ActionNoise,
-    BaseMass,
-    BaseMassDecay,
     CommInterruption,
     ObservationNoise,
     PacketLoss,
@@ -40,8 +40,6 @@ from .faults import (  # noqa: E402
 )
 
 __all__ += [
-    "BaseMass",
-    "BaseMassDecay",
     "PeriodicJointFailure",
     "RandomJointFailure",
     "ActionNoise",
@@ -49,3 +47,13 @@ __all__ += [
     "PacketLoss",
     "CommInterruption",
 ]
+
+
+def __getattr__(name):
+    # The robot-side faults moved beside FreeFloatingEnv; importing them from
+    # here still works (without importing the simulator for the others).
+    if name in ("BaseMass", "BaseMassDecay"):
+        from torchrl_teleop.envs import faults as _robot_faults
+
+        return getattr(_robot_faults, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

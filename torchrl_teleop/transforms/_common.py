@@ -21,14 +21,28 @@ class _EnvStatefulTransform(Transform):
 
     The queues of a delay link are ``(*batch, L, n)`` rings; keeping them in
     the tensordict would copy them into every collected row and through every
-    ``step_mdp``. They live in the transform instead, which is safe because
-    every env of a batch steps together, a partial reset names the envs it
-    resets (the ``"_reset"`` mask), and a :class:`~torchrl.envs.ParallelEnv`
-    worker owns its own copy of the transform.
+    ``step_mdp``. They live in the transform instead, as registered buffers
+    (:class:`~torchrl_teleop.transforms._state.LazyBuffers` children, as
+    torchrl's ``CatFrames`` keeps its window): ``.to()`` moves them and
+    ``state_dict()`` / ``load_state_dict()`` save and restore them mid-episode.
+    This is safe because every env of a batch steps together, a partial reset
+    names the envs it resets (the ``"_reset"`` mask), and a
+    :class:`~torchrl.envs.ParallelEnv` worker owns its own copy of the
+    transform. ``clone()`` gives a transform with fresh, unallocated state,
+    sized at the first reset of the env it is attached to.
+
+    Envs that reset themselves inside ``step`` (torchrl's native autoreset)
+    are handled by :meth:`_reset_on_native_autoreset`: the envs flagged in
+    ``"_reset"`` are reset from the first observation of their new episode,
+    the others keep what their step wrote.
 
     Such a transform only makes sense inside an env: :meth:`forward` (replay
     buffers, modules) raises, and so does stepping before the first reset.
     """
+
+    #: what the transform is in a delay stack ("downlink", "uplink",
+    #: "augment"), for the order checks (see :func:`check_order`).
+    _teleop_role: str | None = None
 
     invertible = False
 
@@ -96,10 +110,76 @@ class _EnvStatefulTransform(Transform):
 
     def clone(self):
         # A clone must not share the live buffers of the original (the parent
-        # env that torchrl rebuilds for spec inspection holds clones).
+        # env that torchrl rebuilds for spec inspection holds clones); it is
+        # sized afresh at the first reset of its own env.
         out = super().clone()
         out._make_state()
         return out
+
+    def _native_reset_input(self, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        """What :meth:`_reset` reads on a native autoreset (a shallow copy of
+        the root); a transform that needs the raw observation puts it back."""
+        return tensordict_reset
+
+    def _reset_on_native_autoreset(
+        self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
+    ) -> TensorDictBase:
+        batch_size = tensordict_reset.batch_size
+        mask = self._reset_mask(tensordict, batch_size)
+        if mask is not None and not bool(mask.any()):
+            return tensordict_reset
+        fresh = self._reset(tensordict, self._native_reset_input(tensordict_reset.copy()))
+        if mask is None:
+            return tensordict_reset.update(fresh)
+        # Only the envs that reset take the reset values; the others keep the
+        # values of their step, as torchrl's partial resets do.
+        for key in fresh.keys(True, True):
+            new = fresh.get(key)
+            old = tensordict_reset.get(key, None)
+            if old is new:
+                continue
+            if old is None:
+                tensordict_reset.set(key, new)
+                continue
+            m = mask.view(*mask.shape, *([1] * (new.ndim - mask.ndim)))
+            tensordict_reset.set(key, torch.where(m, new, old))
+        return tensordict_reset
+
+
+_ORDER = {"downlink": "ObservationDelay", "uplink": "ActionDelay", "augment": "AugmentState"}
+
+
+def check_order(transform: Transform) -> None:
+    """Raises if ``transform`` is misplaced among the delay transforms of its env.
+
+    The order is ObservationDelay and ActionDelay (either first), then
+    AugmentState: AugmentState must read the delayed observation (after
+    ObservationDelay's ``_step``) and take the policy's own action (its
+    inverse runs before ActionDelay's swaps in the applied command). One link
+    of each kind per env: two stacked ObservationDelays (or ActionDelays)
+    would report the age (lag) of one of them only.
+    """
+    role = transform._teleop_role
+    before = [t for t in preceding_transforms(transform) if getattr(t, "_teleop_role", None)]
+    name = type(transform).__name__
+    for t in before:
+        other = t._teleop_role
+        if other == role:
+            raise ValueError(
+                f"{name}: the env already has a {type(t).__name__} before it ({t!r}); stacking two "
+                f"{_ORDER[role]}s is not supported (the ages and counters would describe one link only). "
+                "Use one link with the summed delay and jitter."
+            )
+        if other == "augment" and role in ("downlink", "uplink"):
+            raise ValueError(
+                f"{name} comes after AugmentState in the env; the delay transforms must come first: "
+                "Compose(ObservationDelay(d_o), ActionDelay(d_a), AugmentState()). After it, "
+                + (
+                    "AugmentState would build x_t from the true, undelayed observation."
+                    if role == "downlink"
+                    else "AugmentState would build its history from applied commands, not the policy's actions."
+                )
+            )
 
 
 def counters_spec(batch_shape, device) -> Composite:

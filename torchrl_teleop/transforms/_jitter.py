@@ -13,7 +13,7 @@ from collections.abc import Sequence
 
 import torch
 
-__all__ = ["JitterSampler", "UniformJitter", "ReplayJitter", "as_jitter"]
+__all__ = ["JitterSampler", "UniformJitter", "ReplayJitter", "as_jitter", "check_int", "check_prob"]
 
 
 def check_int(name: str, value, *, low: int = 0) -> int:
@@ -33,6 +33,17 @@ def check_int(name: str, value, *, low: int = 0) -> int:
     return value
 
 
+def check_prob(name: str, value) -> float:
+    """Returns ``value`` as a float in ``[0, 1)``, or raises a ValueError naming ``name``.
+
+    Any real number type is accepted (``numpy.float32(0.5)`` from a config),
+    booleans are not.
+    """
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not (0.0 <= float(value) < 1.0):
+        raise ValueError(f"{name} must be a float in [0, 1), got {value!r}.")
+    return float(value)
+
+
 class JitterSampler:
     """The random extra delay of a channel, in control steps.
 
@@ -43,6 +54,10 @@ class JitterSampler:
     the env batch shape) and returns an int64 tensor of the same shape with
     values in ``[0, high]``. Receiving the send step lets a sampler replay a
     recorded trace, or model time-correlated delays, without keeping state.
+    A channel checks what a sampler of its own returns (the built-in ones are
+    exact by construction) and raises a ValueError on a value outside
+    ``[0, high]``: the queue is sized from ``high``, so such a packet could
+    never be delivered.
     """
 
     high: int = 0

@@ -10,11 +10,14 @@ from ._channel import DelayChannel
 from ._common import (
     _EnvStatefulTransform,
     bool_spec,
+    check_order,
     counters_spec,
     int_spec,
     write_counters,
 )
-from ._jitter import as_jitter, check_int
+from ._jitter import as_jitter, check_int, check_prob
+from ._link import as_faults
+from ._state import LazyBuffers
 
 _INITIAL = ("zeros", "random")
 
@@ -53,6 +56,21 @@ class ActionDelay(_EnvStatefulTransform):
     Being observations, these keys also appear at the root of the next row
     (and zeros/False after a reset).
 
+    Bad commands fail loudly: an action whose shape is not the action spec's
+    (``(*B, n_act)``) raises a ValueError instead of being broadcast, and so
+    does a NaN or infinite action (a robot must never be sent an undefined
+    command; torchrl or MuJoCo would otherwise turn it into zero torque or a
+    NaN state without an error).
+
+    The link's state (the commands in flight, the initial commands, the
+    counters) is kept in registered buffers: ``state_dict()`` taken
+    mid-episode and loaded into a freshly built transform continues the same
+    episode. Only one ActionDelay per env, before any :class:`AugmentState`.
+
+    What :class:`AugmentState` reads from the link is public:
+    :meth:`reserve_initial`, :meth:`initial_commands`, :attr:`constant_lag`,
+    :attr:`lossy` and the key names.
+
     Args:
         delay (int): the constant delay ``d_a >= 0`` in control steps.
         jitter (int or JitterSampler, optional): the random extra delay; an
@@ -62,6 +80,11 @@ class ActionDelay(_EnvStatefulTransform):
     Keyword Args:
         loss_prob (float, optional): probability that a command is lost.
             Defaults to ``0.0``.
+        fault (LinkFault or sequence of LinkFault, optional): further loss
+            models of the uplink (:class:`PacketLoss`, :class:`CommInterruption`,
+            or your own :class:`LinkFault`); a lost command never arrives and
+            the robot keeps applying the last one it received. Defaults to
+            ``None``.
         action_key (NestedKey, optional): the action key; defaults to the
             env's only action key.
         applied_action_key, lag_key, valid_key (NestedKey, optional): names of
@@ -91,6 +114,7 @@ class ActionDelay(_EnvStatefulTransform):
         initial: str = "zeros",
         *,
         loss_prob: float = 0.0,
+        fault=None,
         action_key=None,
         applied_action_key="applied_action",
         lag_key="applied_lag",
@@ -102,29 +126,89 @@ class ActionDelay(_EnvStatefulTransform):
         jitter = as_jitter(jitter)
         if not isinstance(initial, str) or initial not in _INITIAL:
             raise ValueError(f"initial must be one of {_INITIAL}, got {initial!r}.")
-        if not isinstance(loss_prob, (int, float)) or isinstance(loss_prob, bool) or not (
-            0.0 <= float(loss_prob) < 1.0
-        ):
-            raise ValueError(f"loss_prob must be a float in [0, 1), got {loss_prob!r}.")
+        loss_prob = check_prob("loss_prob", loss_prob)
+        faults = as_faults(fault)
         super().__init__(reset_key=reset_key)
         self.delay = delay
         self.jitter = jitter
         self.initial = initial
-        self.loss_prob = float(loss_prob)
+        self.loss_prob = loss_prob
+        self._faults = faults
         self._action_key = None if action_key is None else unravel_key(action_key)
         self.applied_action_key = unravel_key(applied_action_key)
         self.lag_key = unravel_key(lag_key)
         self.valid_key = unravel_key(valid_key)
         self.counters_key = None if counters_key is None else unravel_key(counters_key)
         # How many initial commands c_{-H}..c_{-1} to draw; AugmentState
-        # raises it to its history length so that both see the same c_j.
-        self._initial_min = 0
+        # raises it to its history length (reserve_initial) so that both see
+        # the same c_j.
+        self._reserved = 0
         self._make_state()
 
+    _teleop_role = "uplink"
+
     def _make_state(self) -> None:
-        self.channel = DelayChannel(self.delay, self.jitter, self.loss_prob, has_virtual=True)
+        self.channel = DelayChannel(self.delay, self.jitter, self.loss_prob, has_virtual=True, faults=self._faults)
+        # The initial commands c_{-H}..c_{-1} of each env's episode.
+        self.prefill = LazyBuffers()
         self._pending = None
-        self.initial_commands = None
+
+    def clone(self):
+        out = super().clone()
+        # The AugmentState of the clone's env reserves what it needs.
+        out._reserved = 0
+        return out
+
+    def set_container(self, container) -> None:
+        super().set_container(container)
+        check_order(self)
+
+    def reserve_initial(self, n: int) -> None:
+        """Draws at least ``n`` initial commands ``c_{-n}..c_{-1}`` at every
+        reset from now on (:class:`AugmentState` reserves its history length,
+        so that the actions before ``t = 0`` in its window are the commands
+        the robot applies first)."""
+        n = check_int("n", n)
+        if self.prefill.meta.get("allocated") and n > self.num_initial:
+            raise RuntimeError(
+                f"ActionDelay.reserve_initial({n}) after the first reset, which drew "
+                f"{self.num_initial}; build the env with its AugmentState in place."
+            )
+        self._reserved = max(self._reserved, n)
+
+    def initial_commands(self, n: int | None = None) -> torch.Tensor:
+        """The last ``n`` initial commands ``c_{-n}..c_{-1}`` of each env's
+        current episode, ``(*B, n, *action_shape)`` (all ``num_initial`` if
+        None); a fresh tensor. Raises before the first reset."""
+        if not self.prefill.meta.get("allocated"):
+            raise self._not_ready()
+        commands = self.prefill.get_buffer("commands")
+        H = commands.shape[len(self.channel.batch_shape)]
+        if n is None:
+            n = H
+        n = check_int("n", n)
+        if n > H:
+            raise ValueError(
+                f"ActionDelay.initial_commands({n}): only {H} are drawn at each reset; "
+                f"call reserve_initial({n}) when building the env."
+            )
+        return commands.narrow(len(self.channel.batch_shape), H - n, n).clone()
+
+    @property
+    def faults(self) -> tuple:
+        """The uplink's :class:`LinkFault` s (from ``fault``)."""
+        return self._faults
+
+    @property
+    def constant_lag(self) -> int | None:
+        """``delay`` when every command arrives after exactly ``delay`` steps
+        (no jitter, no loss): then ``u_t = a_{t-delay}``; else ``None``."""
+        return self.delay if self.channel.is_constant else None
+
+    @property
+    def lossy(self) -> bool:
+        """Commands can be lost (``loss_prob > 0`` or a fault)."""
+        return self.loss_prob > 0 or bool(self.faults)
 
     @property
     def action_key(self):
@@ -148,7 +232,7 @@ class ActionDelay(_EnvStatefulTransform):
     @property
     def num_initial(self) -> int:
         """Number H of initial commands c_{-H}..c_{-1} drawn at each reset."""
-        return max(self.delay + 1, self._initial_min)
+        return max(self.delay + 1, self._reserved)
 
     # ------------------------------------------------------------- stepping
     def _draw_initial(self, shape, like: torch.Tensor) -> torch.Tensor:
@@ -177,41 +261,35 @@ class ActionDelay(_EnvStatefulTransform):
             # batch-unlocked env reset with a runtime batch
             like = spec.zero(batch_size)
         mask = self._reset_mask(tensordict, batch_size)
+        prefill = self.prefill
         if not ch.allocated or ch.batch_shape != batch_size:
-            ch.allocate(batch_size, {"a": like}, like.device)
-            self.initial_commands = torch.zeros(
-                (*batch_size, self.num_initial, *like.shape[len(batch_size) :]),
-                dtype=like.dtype,
-                device=like.device,
+            ch.allocate(batch_size, [like], like.device)
+            prefill.set_buffer(
+                "commands",
+                torch.zeros(
+                    (*batch_size, self.num_initial, *like.shape[len(batch_size) :]),
+                    dtype=like.dtype,
+                    device=like.device,
+                ),
             )
+            prefill.meta["allocated"] = True
             mask = None
         initial = self._draw_initial(batch_size, like)
         if mask is None:
-            self.initial_commands = initial
+            prefill.set_buffer("commands", initial)
         else:
             m = mask.view(*mask.shape, 1, *([1] * (initial.ndim - mask.ndim - 1)))
-            self.initial_commands = torch.where(m, initial, self.initial_commands)
+            prefill.set_buffer("commands", torch.where(m, initial, prefill.get_buffer("commands")))
         H = self.num_initial
         d = self.delay
         bd = len(batch_size)
         mcol = None if mask is None else mask.unsqueeze(-1)
         # Before any real command the robot holds c_{-d-1}; the commands
         # c_{-d}..c_{-1} are in flight and arrive at j + d (0..d-1), in the
-        # slots that the issue steps j would use (slot pos + 1 + j).
-        ch.reset(mcol, held={"a": initial.select(bd, H - d - 1)}, held_time=-d - 1)
-        slots = ch.slots["a"]
+        # slots that the issue steps j would use.
+        ch.reset(mcol, held=[initial.select(bd, H - d - 1)], held_time=-d - 1)
         for j in range(-d, 0):
-            slot = (ch.pos + 1 + j) % ch.length
-            value = initial.select(bd, H + j)
-            if mask is None:
-                slots[slot].copy_(value)
-            else:
-                slots[slot].copy_(torch.where(ch._feat(mcol, value), value, slots[slot]))
-            if not ch.fast:
-                ch.send_time[slot] = torch.where(mcol, j, ch.send_time[slot]) if mask is not None else j
-                ch.arrival[slot] = (
-                    torch.where(mcol, j + d, ch.arrival[slot]) if mask is not None else j + d
-                )
+            ch.put_virtual(j, [initial.select(bd, H + j)], mcol)
         self._pending = None
         col = (*batch_size, 1)
         # Nothing has been applied in the new episode yet.
@@ -228,9 +306,21 @@ class ActionDelay(_EnvStatefulTransform):
         if not ch.allocated:
             raise self._not_ready()
         key = self.action_key
-        ch.send({"a": tensordict.get(key)})
+        action = tensordict.get(key)
+        expected = ch.slots[0][0].shape
+        if action.shape != expected:
+            raise ValueError(
+                f"ActionDelay: the action {key!r} has shape {tuple(action.shape)}, but the env's "
+                f"action spec is {tuple(expected)} (batch {tuple(ch.batch_shape)}); it is not broadcast."
+            )
+        if not bool(torch.isfinite(action).all()):
+            raise ValueError(
+                f"ActionDelay: the action {key!r} holds NaN or infinite values; the link refuses "
+                "to send an undefined command to the robot (check the policy's output)."
+            )
+        ch.send([action])
         ch.deliver()
-        applied = ch.held["a"]
+        applied = ch.held(0)
         if ch.fast:
             # u_t = a_{t-d} (or the initial c_{t-d}): the lag is always d.
             lag = torch.full_like(ch.clock, self.delay)
@@ -309,7 +399,8 @@ class ActionDelay(_EnvStatefulTransform):
         return observation_spec
 
     def __repr__(self) -> str:
+        fault = f", fault={list(self.faults)}" if self.faults else ""
         return (
             f"{type(self).__name__}(delay={self.delay}, jitter={self.jitter!r}, "
-            f"initial={self.initial!r}, loss_prob={self.loss_prob})"
+            f"initial={self.initial!r}, loss_prob={self.loss_prob}{fault})"
         )

@@ -8,8 +8,26 @@ from torchrl.data import Composite, Unbounded
 
 from ._common import _EnvStatefulTransform, bool_spec, feature_size, preceding_transforms
 from ._jitter import check_int
+from ._state import LazyBuffers
 from .action_delay import ActionDelay
 from .observation_delay import ObservationDelay
+
+
+class _AugmentBuffers(LazyBuffers):
+    """AugmentState's per-env state: the action window ``hist`` ``(*B, 2K,
+    *action)``, the ring of the last augmented states ``xring`` ``(R, *B,
+    n_x)`` and the age-feature table, plus the positions ``hp``, ``xp``."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.refresh()
+
+    def refresh(self) -> None:
+        meta = self.meta
+        self.allocated = "hp" in meta
+        self.batch_shape = torch.Size(meta["batch_shape"]) if self.allocated else None
+        # Ring slot views, made once (see DelayChannel).
+        self.xslots = list(self._buffers["xring"].unbind(0)) if self.allocated else []
 
 
 class AugmentState(_EnvStatefulTransform):
@@ -108,11 +126,10 @@ class AugmentState(_EnvStatefulTransform):
         self._resolved = False
         self._make_state()
 
+    _teleop_role = "augment"
+
     def _make_state(self) -> None:
-        self._hist = None
-        self._xring = None
-        self._batch_shape = None
-        self._got_action = False
+        self._state = _AugmentBuffers()
 
     # -------------------------------------------------------- configuration
     def _delays(self):
@@ -133,14 +150,20 @@ class AugmentState(_EnvStatefulTransform):
                 f"the window must cover d_o + xi_o + d_a + xi_a = {down} + {up} = "
                 f"{required} actions; pass history >= {required} (or None for {required})."
             )
-        return od, ad, up, history
+        return od, ad, up, history, required
 
     def set_container(self, container) -> None:
+        # Attached to a new parent (a clone on another env, an append): the
+        # siblings are found again and the state is sized at the next reset.
+        self._resolved = False
+        self._make_state()
         super().set_container(container)
         # Check the history as soon as the chain is known (TransformedEnv
         # attaches its Compose, which attaches this transform), not at the
-        # first reset.
-        self._delays()
+        # first reset, and reserve the initial commands the window needs.
+        _, ad, _, history, _ = self._delays()
+        if ad is not None:
+            ad.reserve_initial(history)
 
     @property
     def history(self) -> int:
@@ -153,11 +176,21 @@ class AugmentState(_EnvStatefulTransform):
             self._resolve()
         return self._history
 
+    @property
+    def required_history(self) -> int:
+        """The history the delays before this transform need,
+        ``d_o + xi_o + d_a + xi_a``; :attr:`history` is at least this."""
+        if not self._resolved:
+            self._resolve()
+        return self._required
+
     def _resolve(self) -> None:
-        """Reads the delays of the transforms before this one."""
-        od, ad, up, history = self._delays()
+        """Reads the delays of the transforms before this one (through their
+        public attributes only)."""
+        od, ad, up, history, required = self._delays()
         self._od, self._ad = od, ad
         self._history = history
+        self._required = required
         self.max_lag = up
         self.age_cap = history - up
         if self._obs_keys_arg is not None:
@@ -179,12 +212,12 @@ class AugmentState(_EnvStatefulTransform):
                 )
             self.action_key = keys[0]
         if ad is not None:
-            ad._initial_min = max(ad._initial_min, history)
+            ad.reserve_initial(history)
             self.lag_key = ad.lag_key
             self.valid_key = ad.valid_key
             # A constant uplink applies a_{t-d_a} (or c_{t-d_a}) at every step.
-            self._const_lag = ad.delay if ad.channel.fast else None
-            self._uplink_lossy = ad.loss_prob > 0
+            self._const_lag = ad.constant_lag
+            self._uplink_lossy = ad.lossy
         else:
             self.lag_key = self.valid_key = None
             self._const_lag = 0
@@ -195,21 +228,24 @@ class AugmentState(_EnvStatefulTransform):
     def _build(self, td: TensorDictBase, out: torch.Tensor | None = None):
         """x from the held observations and age in ``td`` and the current
         action window, written into ``out`` if given; also the clip flag."""
-        B = self._batch_shape
+        st = self._state
+        b = st._buffers
+        B = st.batch_shape
         dtype = self._dtype
         parts = [td.get(k).reshape(*B, -1).to(dtype) for k in self.observation_keys]
         K = self._history
         if K:
-            window = self._hist.narrow(len(B), self._hp, K)
+            window = b["hist"].narrow(len(B), st.meta["hp"], K)
             parts.append(window.reshape(*B, -1).to(dtype))
         if self.age_key is not None:
             age = td.get(self.age_key)
             clipped = age > self.age_cap
             # A lookup table of the features of ages 0..A+1 (clipped beyond).
-            parts.append(self._age_table[age.clamp_max(self.age_cap + 1)])
+            parts.append(b["age_table"][age.clamp_max(self.age_cap + 1)])
         else:
-            clipped = torch.zeros((*B, 1), dtype=torch.bool, device=self._device)
-            parts.append(torch.zeros((*B, 1), dtype=dtype, device=self._device))
+            device = b["xring"].device
+            clipped = torch.zeros((*B, 1), dtype=torch.bool, device=device)
+            parts.append(torch.zeros((*B, 1), dtype=dtype, device=device))
         if out is None:
             return torch.cat(parts, -1), clipped
         torch.cat(parts, -1, out=out)
@@ -217,62 +253,62 @@ class AugmentState(_EnvStatefulTransform):
 
     def _allocate(self, batch_shape, device) -> None:
         B = torch.Size(batch_shape)
-        self._batch_shape = B
-        self._device = device
+        st = self._state
+        st.clear()
         K = self._history
-        self._hist = torch.zeros(
-            (*B, 2 * K, *self._action_shape), dtype=self._action_dtype, device=device
+        st.set_buffer(
+            "hist", torch.zeros((*B, 2 * K, *self._action_shape), dtype=self._action_dtype, device=device)
         )
-        self._hp = 0
         R = self.max_lag + 2
         # (R, *B, n_x): a slot is contiguous, so x is built in place.
-        self._xring = torch.zeros((R, *B, self._n_x), dtype=self._dtype, device=device)
-        self._xslots = list(self._xring.unbind(0))
-        self._xp = 0
+        st.set_buffer("xring", torch.zeros((R, *B, self._n_x), dtype=self._dtype, device=device))
         A = self.age_cap
-        self._age_table = (
-            torch.arange(A + 2, dtype=self._dtype, device=device).div_(A + 1)
-        )
+        st.set_buffer("age_table", torch.arange(A + 2, dtype=self._dtype, device=device).div_(A + 1))
+        st.meta = {"batch_shape": tuple(B), "hp": 0, "xp": 0, "got_action": False}
+        st.refresh()
 
     def _reset(
         self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
     ) -> TensorDictBase:
-        if self._hist is None:
+        st = self._state
+        if not st.allocated:
             self._ensure_specs()
         if not self._resolved:
             self._resolve()
         batch_size = tensordict_reset.batch_size
         mask = self._reset_mask(tensordict, batch_size)
-        if self._hist is None or self._batch_shape != batch_size:
+        if not st.allocated or st.batch_shape != batch_size:
             self._allocate(batch_size, tensordict_reset.device)
             mask = None
+        b = st._buffers
+        hist = b["hist"]
         bd = len(batch_size)
         K = self._history
         if K:
             ad = self._ad
-            if ad is not None and ad.initial_commands is not None:
-                init = ad.initial_commands
-                init = init.narrow(bd, init.shape[bd] - K, K).to(self._action_dtype)
+            if ad is not None:
+                init = ad.initial_commands(K).to(self._action_dtype)
             else:
-                init = torch.zeros_like(self._hist.narrow(bd, 0, K))
+                init = torch.zeros_like(hist.narrow(bd, 0, K))
             # Slot hp + i holds a_{t-K+i}; slots s and s + K mirror each
             # other so that the window is always one contiguous slice.
-            rolled = torch.roll(init, shifts=self._hp, dims=bd)
+            rolled = torch.roll(init, shifts=st.meta["hp"], dims=bd)
             new = torch.cat([rolled, rolled], bd)
             if mask is None:
-                self._hist.copy_(new)
+                hist.copy_(new)
             else:
                 m = mask.view(*mask.shape, *([1] * (new.ndim - bd)))
-                self._hist.copy_(torch.where(m, new, self._hist))
+                hist.copy_(torch.where(m, new, hist))
         x0, clipped = self._build(tensordict_reset)
         # Every slot of the ring holds x_0, which is what the decisions
         # "before the episode" (the initial fill) read.
+        xring = b["xring"]
         if mask is None:
-            self._xring.copy_(x0.expand_as(self._xring))
+            xring.copy_(x0.expand_as(xring))
         else:
             m = mask.unsqueeze(-1)
-            self._xring.copy_(torch.where(m, x0, self._xring))
-        self._got_action = False
+            xring.copy_(torch.where(m, x0, xring))
+        st.meta["got_action"] = False
         tensordict_reset.set(self.out_key, x0)
         tensordict_reset.set(self.clipped_key, clipped)
         tensordict_reset.set(self.decision_key, x0.clone())
@@ -280,36 +316,54 @@ class AugmentState(_EnvStatefulTransform):
         return tensordict_reset
 
     def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
-        if self._hist is None:
+        st = self._state
+        if not st.allocated:
             raise self._not_ready()
         K = self._history
+        meta = st.meta
         if K:
             # The policy's own a_t: inverses run last-first, so no ActionDelay
             # before this transform has swapped it yet.
             a = tensordict.get(self.action_key)
-            bd = len(self._batch_shape)
-            hp = self._hp
-            self._hist.select(bd, hp).copy_(a)
-            self._hist.select(bd, hp + K).copy_(a)
-            self._hp = (hp + 1) % K
-        self._got_action = True
+            hist = st._buffers["hist"]
+            bd = len(st.batch_shape)
+            expected = (*st.batch_shape, *self._action_shape)
+            if a.shape != expected:
+                raise ValueError(
+                    f"AugmentState: the action {self.action_key!r} has shape {tuple(a.shape)}, but the "
+                    f"env's action spec is {expected}; it is not broadcast."
+                )
+            if not bool(torch.isfinite(a).all()):
+                raise ValueError(
+                    f"AugmentState: the action {self.action_key!r} holds NaN or infinite values; it "
+                    "refuses to put an undefined command into the history (check the policy's output)."
+                )
+            hp = meta["hp"]
+            hist.select(bd, hp).copy_(a)
+            hist.select(bd, hp + K).copy_(a)
+            meta["hp"] = (hp + 1) % K
+        meta["got_action"] = True
         return tensordict
 
     def _step(
         self, tensordict: TensorDictBase, next_tensordict: TensorDictBase
     ) -> TensorDictBase:
-        if not self._got_action:
+        st = self._state
+        meta = st.meta
+        if not meta.get("got_action"):
             raise self._not_ready()
-        self._got_action = False
-        R = len(self._xslots)
-        xp = self._xp = (self._xp + 1) % R
-        slot, clipped = self._build(next_tensordict, out=self._xslots[xp])
+        meta["got_action"] = False
+        xslots = st.xslots
+        R = len(xslots)
+        xp = meta["xp"] = (meta["xp"] + 1) % R
+        slot, clipped = self._build(next_tensordict, out=xslots[xp])
         # x_{t+1} sits at xp, so x_j = x_{t - lag} at xp - 1 - lag.
         if self._const_lag is not None:
             lag = self._const_lag
-            x_j = self._xslots[(xp - 1 - lag) % R].clone()
-            x_j1 = self._xslots[(xp - lag) % R].clone()
+            x_j = xslots[(xp - 1 - lag) % R].clone()
+            x_j1 = xslots[(xp - lag) % R].clone()
         else:
+            xring = st._buffers["xring"]
             lag = next_tensordict.get(self.lag_key)
             if self._uplink_lossy:
                 # A command held longer than the ring reaches (lost packets)
@@ -318,8 +372,8 @@ class AugmentState(_EnvStatefulTransform):
                 next_tensordict.set(self.valid_key, valid)
                 lag = lag.clamp_max(self.max_lag)
             idx = (xp - 1 - lag).remainder_(R).unsqueeze(0)
-            x_j = torch.take_along_dim(self._xring, idx, dim=0)[0]
-            x_j1 = torch.take_along_dim(self._xring, idx.add_(1).remainder_(R), dim=0)[0]
+            x_j = torch.take_along_dim(xring, idx, dim=0)[0]
+            x_j1 = torch.take_along_dim(xring, idx.add_(1).remainder_(R), dim=0)[0]
         next_tensordict.set(self.out_key, slot.clone())
         next_tensordict.set(self.clipped_key, clipped)
         next_tensordict.set(self.decision_key, x_j)

@@ -1,6 +1,12 @@
 """Fault and noise transforms: the robustness scenarios of the BSAC paper
 (Section IV-C and IV-D, Tables III-X) as composable TorchRL transforms.
 
+The robot-side faults (:class:`~torchrl_teleop.envs.BaseMass`,
+:class:`~torchrl_teleop.envs.BaseMassDecay`) live beside FreeFloatingEnv in
+``torchrl_teleop.envs`` (they still import from here). The link faults
+(:class:`PacketLoss`, :class:`CommInterruption`) are :class:`LinkFault` s,
+given to a link as its ``fault`` argument.
+
 Where each one acts, and so where it goes in a ``Compose`` with the delay
 transforms (``experiment.make_env``'s ``transforms_before`` sit between the
 robot and the link, ``transforms_after`` on the agent's side):
@@ -8,22 +14,22 @@ robot and the link, ``transforms_after`` on the agent's side):
 ============================  =====================  ==========================================
 transform                     acts on                place
 ============================  =====================  ==========================================
-:class:`BaseMass`             the robot (mass)       anywhere (robot side by convention)
-:class:`BaseMassDecay`        the robot (mass)       anywhere, after :class:`BaseMass` if both
+:class:`~torchrl_teleop.envs.BaseMass`  the robot (mass)  anywhere (robot side by convention)
+:class:`~torchrl_teleop.envs.BaseMassDecay`  the robot   anywhere, after BaseMass if both
 :class:`PeriodicJointFailure` the applied command    before ActionDelay (its inverse then runs
 :class:`RandomJointFailure`   the applied command    after ActionDelay's, on the command that
 :class:`ActionNoise`          the executed command   arrived at the robot)
 :class:`ObservationNoise`     the telemetry          before ObservationDelay (every packet
                                                      carries its own reading error)
-:class:`PacketLoss`           the downlink           anywhere in the env of an ObservationDelay
-:class:`CommInterruption`     the downlink           (they make its channel drop packets)
+:class:`PacketLoss`           a link                 ``fault=`` of ObservationDelay/ActionDelay,
+:class:`CommInterruption`     a link                 or in the Compose of an ObservationDelay
 ============================  =====================  ==========================================
 
 Per-env state: the transforms that follow a schedule keep a per-env step
 counter in the tensordict (``"fault_clock"``, steps since the env's reset, as
 torchrl's ``StepCounter`` does), so they survive ``ParallelEnv`` workers,
-collectors and partial resets; the downlink faults use the per-env clock of
-the ObservationDelay's channel. Random draws use torch's global generator, so
+collectors and partial resets; the link faults use the per-env clock of
+their link's channel. Random draws use torch's global generator, so
 ``torch.manual_seed`` makes a scenario reproducible.
 
 Example (Table IV, joint 1 failing 10 of every 20 steps, under delay 6)::
@@ -44,23 +50,20 @@ Example (Table IV, joint 1 failing 10 of every 20 steps, under delay 6)::
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Sequence
 
-import numpy as np
 import torch
 from tensordict import TensorDictBase, unravel_key
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
-from torchrl.envs.batched_envs import BatchedEnvBase
-from torchrl.envs.transforms import Compose, Transform, TransformedEnv
+from torchrl.envs.transforms import Compose, Transform
 from torchrl.envs.transforms.utils import _get_reset
 
-from ._channel import DelayChannel
 from ._common import flatten_transforms, preceding_transforms
+from ._link import LinkFault
 from .observation_delay import ObservationDelay
 
 __all__ = [
-    "BaseMass",
-    "BaseMassDecay",
     "PeriodicJointFailure",
     "RandomJointFailure",
     "ActionNoise",
@@ -74,14 +77,14 @@ INT64_MAX = torch.iinfo(torch.int64).max
 
 # ------------------------------------------------------------ argument checks
 def _check_int(name: str, value, low: int, high: int | None = None) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or value < low or (high is not None and value > high):
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < low or (high is not None and value > high):
         rng = f">= {low}" if high is None else f"in [{low}, {high}]"
         raise ValueError(f"{name}={value!r} must be an integer {rng}")
     return int(value)
 
 
 def _check_float(name: str, value, low: float, high: float | None = None, *, low_open: bool = False) -> float:
-    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    ok = isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
     if ok:
         ok = (value > low if low_open else value >= low) and (high is None or value <= high)
     if not ok:
@@ -109,52 +112,6 @@ def _check_joints(joints) -> tuple[int, ...] | None:
     if len(set(out)) != len(out):
         raise ValueError(f"joints={joints!r} names a joint twice")
     return tuple(out)
-
-
-def _robot_env(transform: Transform):
-    """The innermost env under the transform's TransformedEnv (the robot)."""
-    env = transform.container if transform.__dict__.get("_container") is not None else None
-    if env is None:
-        raise RuntimeError(
-            f"{type(transform).__name__} changes the robot's physics: use it in a TransformedEnv "
-            "whose base env has set_base_mass (e.g. FreeFloatingEnv)."
-        )
-    while isinstance(env, TransformedEnv):
-        env = env.base_env
-    return env
-
-
-def _set_base_mass(robot, mass, env_ids, scale_inertia: bool) -> None:
-    """``robot.set_base_mass`` that leaves the robots' physical state alone.
-
-    FreeFloatingEnv's set_base_mass recomputes the model constants with
-    ``mj_setConst``, which leaves each changed robot's mjData at ``qpos0``: the
-    joints jump to zero, at reset (the reset noise is lost) and in the middle
-    of an episode. The state (``mjSTATE_INTEGRATION``: time, qpos, qvel, act,
-    ctrl, mocap, ...) is saved before the call and restored after it, so only
-    the mass and inertia change. Envs without per-robot MuJoCo data
-    (``SerialEnv`` dispatch) are called as they are.
-    """
-    sim = getattr(robot, "sim", None)
-    models, datas = getattr(sim, "models", None), getattr(sim, "datas", None)
-    if models is None or datas is None:
-        robot.set_base_mass(mass, env_ids, scale_inertia)
-        return
-    import mujoco
-
-    ids = list(range(len(datas))) if env_ids is None else [int(i) for i in env_ids]
-    spec = mujoco.mjtState.mjSTATE_INTEGRATION
-    saved = []
-    for i in ids:
-        m, d = models[i], datas[i]
-        state = np.empty(mujoco.mj_stateSize(m, spec))
-        mujoco.mj_getState(m, d, state, spec)
-        saved.append(state)
-    robot.set_base_mass(mass, env_ids=env_ids, scale_inertia=scale_inertia)
-    for i, state in zip(ids, saved):
-        m, d = models[i], datas[i]
-        mujoco.mj_setState(m, d, state, spec)
-        mujoco.mj_forward(m, d)  # positions, contacts etc. of the restored state
 
 
 def _reset_ids(transform: Transform, tensordict: TensorDictBase | None, batch_size) -> list | None:
@@ -208,206 +165,6 @@ class _ClockMixin:
         observation_spec[self.clock_key] = Bounded(
             low=0, high=INT64_MAX, shape=(*B, 1), dtype=torch.int64, device=observation_spec.device
         )
-
-
-# ================================================================ base mass
-class BaseMass(Transform):
-    """Sets the robot's base mass (kg) at every reset; the base inertia scales
-    alike (Table III: 30, 45, 60 (nominal), 75, 90 kg).
-
-    The base env must have ``set_base_mass(mass, env_ids=None, scale_inertia=True)``
-    (:class:`~torchrl_teleop.envs.FreeFloatingEnv`, batched with ``num_envs``);
-    with ``SerialEnv``/``ParallelEnv`` put the transform inside each worker's
-    env. Only the mass and inertia change: the robots' state is kept. The mass is set at reset rather than at construction because a
-    transform meets its env only there (``experiment.make_env`` builds the robot).
-    The data pass through unchanged.
-
-    Args:
-        mass (float): the base mass in kg, > 0.
-        scale_inertia (bool, optional): scale the base inertia by the same ratio
-            as the mass (the paper's "corresponding changes to inertia").
-            Defaults to ``True``.
-
-    Examples:
-        >>> from torchrl.envs import TransformedEnv
-        >>> from torchrl_teleop.envs import FreeFloatingEnv
-        >>> from torchrl_teleop.transforms import BaseMass
-        >>> env = TransformedEnv(FreeFloatingEnv(num_envs=2, seed=0), BaseMass(30.0))
-        >>> _ = env.reset()
-        >>> env.base_env.base_mass().tolist()
-        [30.0, 30.0]
-    """
-
-    def __init__(self, mass: float, scale_inertia: bool = True):
-        super().__init__()
-        self.mass = _check_float("mass", mass, 0.0, low_open=True)
-        if not isinstance(scale_inertia, bool):
-            raise ValueError(f"scale_inertia={scale_inertia!r} must be True or False")
-        self.scale_inertia = scale_inertia
-
-    def _robot(self):
-        robot = _robot_env(self)
-        if isinstance(robot, BatchedEnvBase):
-            # The robots' state must be kept across set_base_mass (see
-            # _set_base_mass), which needs their MuJoCo data in this process:
-            # the transform belongs inside each worker.
-            raise TypeError(
-                f"BaseMass cannot set the mass of the robots of a {type(robot).__name__} from outside; put the "
-                "transform inside each worker's env: ParallelEnv(n, lambda: TransformedEnv(robot, BaseMass(m)))."
-            )
-        if not hasattr(robot, "set_base_mass"):
-            raise TypeError(
-                f"BaseMass needs a base env with set_base_mass (e.g. FreeFloatingEnv); "
-                f"got {type(robot).__name__}."
-            )
-        return robot
-
-    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
-        robot = self._robot()
-        ids = _reset_ids(self, tensordict, tensordict_reset.batch_size)
-        _set_base_mass(robot, self.mass, ids, self.scale_inertia)
-        return tensordict_reset
-
-    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
-        self._robot()  # a wrong base env fails when the env is built, before workers start
-        return observation_spec
-
-    def __repr__(self) -> str:
-        return f"{type(self).__name__}(mass={self.mass}, scale_inertia={self.scale_inertia})"
-
-
-class BaseMassDecay(_ClockMixin, Transform):
-    """Reduces the base mass by ``percent`` % of its current value every
-    ``every`` steps of an episode (Table X: m = 2, 4, 6 % every 10 steps, fuel
-    consumption); the inertia scales alike. Each env restarts from the nominal
-    mass at its reset (partial resets included).
-
-    Robot steps ``0..every-1`` of an episode run at the nominal mass ``M``,
-    steps ``k*every .. (k+1)*every - 1`` at ``M * (1 - percent/100)**k``. The
-    transform keeps each robot's current mass (in float64, so that the k-th
-    value is exactly k reductions of M) and sets it at every reduction.
-
-    The base env must be a (non-batched-worker) env with ``set_base_mass`` and
-    ``base_mass()`` (:class:`~torchrl_teleop.envs.FreeFloatingEnv`, batched
-    with ``num_envs``); inside ``ParallelEnv`` put it in each worker's env.
-
-    Written keys: ``clock_key`` (steps since reset, ``(*B, 1)`` int64) and, if
-    ``mass_key`` is not None, the base mass in kg during the next robot step
-    (``(*B, 1)`` float32).
-
-    Args:
-        percent (float): ``m``, the reduction per period in %, in ``[0, 100)``.
-        every (int, optional): the period in control steps, ``>= 1``. Defaults to 10.
-
-    Keyword Args:
-        mass (float, optional): the nominal mass in kg. Defaults to ``None``: the
-            mass each robot has at the env's first reset (60 kg for FreeFloatingEnv,
-            or what a :class:`BaseMass` placed before this transform set).
-        scale_inertia (bool, optional): scale the inertia with the mass. Defaults to ``True``.
-        clock_key (NestedKey, optional): the step counter. Defaults to ``"fault_clock"``.
-        mass_key (NestedKey or None, optional): defaults to ``"base_mass"``.
-
-    Examples:
-        >>> from torchrl.envs import TransformedEnv
-        >>> from torchrl_teleop.envs import FreeFloatingEnv
-        >>> from torchrl_teleop.transforms import BaseMassDecay
-        >>> env = TransformedEnv(FreeFloatingEnv(num_envs=2, seed=0), BaseMassDecay(2.0))
-        >>> td = env.rollout(21)
-        >>> [round(m, 4) for m in td["next", "base_mass"][0, 8:12, 0].tolist()]  # during steps 9..12
-        [60.0, 58.8, 58.8, 58.8]
-        >>> round(td["next", "base_mass"][0, -1, 0].item(), 4)  # during step 21
-        57.624
-    """
-
-    def __init__(
-        self,
-        percent: float,
-        every: int = 10,
-        *,
-        mass: float | None = None,
-        scale_inertia: bool = True,
-        clock_key="fault_clock",
-        mass_key="base_mass",
-    ):
-        super().__init__()
-        self.percent = _check_float("percent", percent, 0.0, 100.0)
-        if self.percent >= 100.0:
-            raise ValueError(f"percent={percent!r} must be a finite number in [0, 100) (a mass must stay > 0)")
-        self.every = _check_int("every", every, 1)
-        self.mass = None if mass is None else _check_float("mass", mass, 0.0, low_open=True)
-        if not isinstance(scale_inertia, bool):
-            raise ValueError(f"scale_inertia={scale_inertia!r} must be True or False")
-        self.scale_inertia = scale_inertia
-        self.clock_key = unravel_key(clock_key)
-        self.mass_key = None if mass_key is None else unravel_key(mass_key)
-        self.factor = 1.0 - self.percent / 100.0
-        # Per-robot nominal and current masses (float64), set at the first reset.
-        self._nominal = None
-        self._current = None
-
-    def clone(self):
-        out = super().clone()
-        out._nominal = out._current = None
-        return out
-
-    def _robot(self):
-        robot = _robot_env(self)
-        if isinstance(robot, BatchedEnvBase) or not (hasattr(robot, "set_base_mass") and hasattr(robot, "base_mass")):
-            raise TypeError(
-                "BaseMassDecay needs a base env with set_base_mass and base_mass (e.g. FreeFloatingEnv "
-                f"with num_envs=N), got {type(robot).__name__}; with SerialEnv/ParallelEnv put the "
-                "transform inside each worker's env."
-            )
-        return robot
-
-    def _write_mass(self, td: TensorDictBase) -> None:
-        if self.mass_key is not None:
-            B = td.batch_size
-            td.set(self.mass_key, self._current.to(torch.float32).reshape(*B, 1).to(td.device))
-
-    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
-        robot = self._robot()
-        if self._nominal is None:
-            current = robot.base_mass().to(torch.float64)
-            self._nominal = current if self.mass is None else torch.full_like(current, self.mass)
-            self._current = self._nominal.clone()
-            ids = None
-        else:
-            ids = _reset_ids(self, tensordict, tensordict_reset.batch_size)
-        if ids is None:
-            self._current = self._nominal.clone()
-        else:
-            self._current[ids] = self._nominal[ids]
-        nominal = self._nominal if ids is None else self._nominal[ids]
-        _set_base_mass(robot, nominal.numpy(), ids, self.scale_inertia)
-        self._clock_reset(tensordict, tensordict_reset)
-        self._write_mass(tensordict_reset)
-        return tensordict_reset
-
-    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
-        robot = self._robot()
-        clock = self._clock(tensordict) + 1
-        next_tensordict.set(self.clock_key, clock)
-        # Robot step ``clock`` is the first of a new period for these envs.
-        hits = (clock.reshape(-1) % self.every == 0).nonzero().squeeze(-1).tolist()
-        if hits and self.factor != 1.0:
-            # The transform keeps the current masses in float64 (the env's
-            # getter is float32): k reductions give exactly M * f**k.
-            self._current[hits] = self._current[hits] * self.factor
-            _set_base_mass(robot, self._current[hits].numpy(), hits, self.scale_inertia)
-        self._write_mass(next_tensordict)
-        return next_tensordict
-
-    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
-        self._robot()  # a wrong base env fails when the env is built, before workers start
-        self._clock_spec(observation_spec)
-        if self.mass_key is not None:
-            B = observation_spec.shape
-            observation_spec[self.mass_key] = Unbounded((*B, 1), dtype=torch.float32, device=observation_spec.device)
-        return observation_spec
-
-    def __repr__(self) -> str:
-        return f"{type(self).__name__}(percent={self.percent}, every={self.every}, mass={self.mass})"
 
 
 # ================================================================ joint failures
@@ -675,45 +432,20 @@ class ObservationNoise(Transform):
         return f"{type(self).__name__}(std={self.std}, in_keys={self.in_keys})"
 
 
-# ================================================================ downlink faults
-class _FaultyDownlink(DelayChannel):
-    """ObservationDelay's channel with the drop rules of downlink faults
-    (DelayChannel.drop_mask is the hook for loss models)."""
+# ================================================================ link faults
+class _LinkFaultTransform(LinkFault, Transform):
+    """A :class:`LinkFault` that can also stand in a Compose as a transform.
 
-    def __init__(self, base: DelayChannel):
-        super().__init__(base.delay, base.jitter, base.loss_prob, has_virtual=base.has_virtual)
-        # Explicit send and arrival steps: the constant-delay fast path
-        # assumes that every packet arrives.
-        self.fast = False
-        self.faults: list = []
-
-    def drop_mask(self, send_time: torch.Tensor) -> torch.Tensor | None:
-        lost = super().drop_mask(send_time)
-        for fault in self.faults:
-            m = fault.drop_mask(send_time)
-            if m is not None:
-                lost = m if lost is None else lost | m
-        return lost
-
-
-class _DownlinkFault(Transform):
-    """Makes the downlink of the ObservationDelay in the same env lose packets.
-
-    It finds that ObservationDelay (the nearest one before it in the env, else
-    the first after it) and gives its channel this transform's drop rule, so
-    the lost packets never arrive, the agent holds the last observation it
-    received (its age grows) and they are counted in ``("downlink",
-    "packets_lost")``. The data pass through unchanged.
-
-    The link must be attached before the ObservationDelay's first reset: it is
-    when the env is built (``TransformedEnv(env, Compose(...))``, ``append``)
-    or, at the latest, at the first reset when this transform comes first.
+    Its first use is as the ``fault`` argument of a link
+    (``ObservationDelay(3, fault=PacketLoss(0.2))``, or of
+    :class:`ActionDelay` for the uplink). Placed in a ``Compose`` (or a
+    TransformedEnv stack) beside an ObservationDelay instead, it adds itself
+    to that ObservationDelay's :attr:`~ObservationDelay.faults` (the nearest
+    one before it, else the first after it): a shorthand for the downlink,
+    kept for the robustness scenarios (``experiment.make_env``'s
+    ``transforms_after``). The data pass through unchanged. It must be in
+    place before the env's first reset (the queue's layout depends on it).
     """
-
-    def drop_mask(self, send_time: torch.Tensor) -> torch.Tensor | None:
-        """Which of the packets sent now (per env, at ``send_time`` steps since
-        the env's reset, ``(*B, 1)`` int64) are lost; ``None`` for none."""
-        raise NotImplementedError
 
     def _find_downlink(self) -> ObservationDelay | None:
         before = [t for t in preceding_transforms(self) if isinstance(t, ObservationDelay)]
@@ -740,24 +472,20 @@ class _DownlinkFault(Transform):
             if strict:
                 raise RuntimeError(
                     f"{type(self).__name__} acts on the downlink of an ObservationDelay, but its env "
-                    "has none: put it in the same Compose (or TransformedEnv stack) as an ObservationDelay."
+                    "has none: put it in the same Compose (or TransformedEnv stack) as an ObservationDelay, "
+                    f"or pass it as ObservationDelay(..., fault={type(self).__name__}(...))."
                 )
             return
-        ch = od.channel
-        if isinstance(ch, _FaultyDownlink):
-            if not any(f is self for f in ch.faults):
-                ch.faults.append(self)
+        if any(f is self for f in od.faults):
             return
-        if ch.allocated:
+        try:
+            od.faults = (*od.faults, self)
+        except RuntimeError:
             if strict:
                 raise RuntimeError(
                     f"{type(self).__name__} was added after its ObservationDelay's first reset; add it "
-                    "when the env is built, or reset the env again after building a new one."
-                )
-            return
-        faulty = _FaultyDownlink(ch)
-        faulty.faults.append(self)
-        od.channel = faulty
+                    "when the env is built (or pass it as the ObservationDelay's fault=)."
+                ) from None
 
     def set_container(self, container) -> None:
         super().set_container(container)
@@ -774,18 +502,22 @@ class _DownlinkFault(Transform):
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         raise NotImplementedError(
-            f"{type(self).__name__} acts on the downlink of an ObservationDelay inside an env; "
-            "it has nothing to do on a tensordict outside one (replay buffer, module)."
+            f"{type(self).__name__} acts on the link of an ObservationDelay or ActionDelay inside an env; "
+            "(the downlink or the uplink); it has nothing to do on a tensordict outside one (replay buffer, module)."
         )
 
 
-class PacketLoss(_DownlinkFault):
-    """Each telemetry packet is lost with probability ``prob``, independently
-    (Table VII: p = 0.2, 0.5, 0.8, 1.0); the agent holds the last observation
-    it received. With ``prob=1`` nothing ever arrives, not even s_0.
+class PacketLoss(_LinkFaultTransform):
+    """Each packet of a link is lost with probability ``prob``, independently
+    (Table VII: p = 0.2, 0.5, 0.8, 1.0 on the downlink); the receiving side
+    holds the last packet it received. With ``prob=1`` nothing ever arrives,
+    not even s_0.
 
-    Works with ObservationDelay's own ``loss_prob`` (a packet is lost if
-    either drops it), jitter and partial resets (the channel is per env).
+    A :class:`LinkFault`: pass it as ``fault=`` of :class:`ObservationDelay`
+    (telemetry) or :class:`ActionDelay` (commands); in a Compose beside an
+    ObservationDelay it acts on that downlink (see :class:`_LinkFaultTransform`).
+    Works with the link's own ``loss_prob`` (a packet is lost if either drops
+    it), jitter and partial resets (the channel is per env).
 
     Args:
         prob (float): ``p``, in ``[0, 1]``.
@@ -794,12 +526,16 @@ class PacketLoss(_DownlinkFault):
         >>> from torchrl.envs import Compose, TransformedEnv
         >>> from torchrl_teleop.envs import FreeFloatingEnv
         >>> from torchrl_teleop.transforms import ObservationDelay, PacketLoss
-        >>> env = TransformedEnv(FreeFloatingEnv(num_envs=2, seed=0), Compose(ObservationDelay(3), PacketLoss(1.0)))
+        >>> env = TransformedEnv(FreeFloatingEnv(num_envs=2, seed=0), ObservationDelay(3, fault=PacketLoss(1.0)))
         >>> td = env.rollout(10)
         >>> td["next", "downlink", "packets_lost"][:, -1, 0].tolist()  # s_0..s_10 all lost
         [11, 11]
         >>> bool((td["next", "observation"] == 0).all())
         True
+        >>> # the same as a transform in the Compose (the robustness scenarios)
+        >>> env = TransformedEnv(FreeFloatingEnv(seed=0), Compose(ObservationDelay(3), PacketLoss(1.0)))
+        >>> env.transform[0].faults
+        (PacketLoss(prob=1.0),)
     """
 
     def __init__(self, prob: float):
@@ -817,27 +553,27 @@ class PacketLoss(_DownlinkFault):
         return f"{type(self).__name__}(prob={self.prob})"
 
 
-class CommInterruption(_DownlinkFault):
-    """Periodic blackouts of the downlink: the telemetry sent during the first
-    ``duration`` steps of every ``period`` steps of an episode is lost
-    (Table VIII: T0 = 20, T1 = 5, 10, 15, 20); the agent holds the last
-    observation it received.
+class CommInterruption(_LinkFaultTransform):
+    """Periodic blackouts of a link: the packets sent during the first
+    ``duration`` steps of every ``period`` steps of an episode are lost
+    (Table VIII: T0 = 20, T1 = 5, 10, 15, 20 on the downlink); the receiving
+    side holds the last packet it received.
 
     The packet of step ``t`` (since the env's reset) is lost iff
     ``t % period < duration``. The blackout is on the sending side: with a
     downlink delay ``d_o`` the agent's view freezes from ``d_o`` steps after a
     blackout starts until ``d_o`` steps after it ends. ``duration == period``
-    cuts the link for good.
+    cuts the link for good. A :class:`LinkFault`, used as :class:`PacketLoss` is.
 
     Args:
         duration (int): ``T1``, in ``[0, period]``.
         period (int, optional): ``T0``, ``>= 1``. Defaults to 20.
 
     Examples:
-        >>> from torchrl.envs import Compose, TransformedEnv
+        >>> from torchrl.envs import TransformedEnv
         >>> from torchrl_teleop.envs import FreeFloatingEnv
         >>> from torchrl_teleop.transforms import CommInterruption, ObservationDelay
-        >>> env = TransformedEnv(FreeFloatingEnv(seed=0), Compose(ObservationDelay(0), CommInterruption(2, period=5)))
+        >>> env = TransformedEnv(FreeFloatingEnv(seed=0), ObservationDelay(0, fault=CommInterruption(2, period=5)))
         >>> td = env.rollout(9)
         >>> td["next", "observation_received"][:, 0].int().tolist()  # steps 1..9
         [0, 1, 1, 1, 0, 0, 1, 1, 1]
@@ -855,3 +591,12 @@ class CommInterruption(_DownlinkFault):
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(duration={self.duration}, period={self.period})"
+
+
+def __getattr__(name):
+    # The robot-side faults moved beside FreeFloatingEnv (torchrl_teleop.envs).
+    if name in ("BaseMass", "BaseMassDecay"):
+        from torchrl_teleop.envs import faults as _robot_faults
+
+        return getattr(_robot_faults, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

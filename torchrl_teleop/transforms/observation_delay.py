@@ -12,12 +12,14 @@ from ._channel import DelayChannel
 from ._common import (
     _EnvStatefulTransform,
     bool_spec,
+    check_order,
     counters_spec,
     feature_size,
     int_spec,
     write_counters,
 )
-from ._jitter import as_jitter, check_int
+from ._jitter import as_jitter, check_int, check_prob
+from ._link import as_faults
 
 
 class ObservationDelay(_EnvStatefulTransform):
@@ -44,6 +46,13 @@ class ObservationDelay(_EnvStatefulTransform):
       that is neither received, late nor lost is still in flight; the states
       in flight at a reset are dropped with the episode.
 
+    The link's state (the packets in flight, the clocks, the counters) is
+    kept in registered buffers: ``state_dict()`` taken mid-episode and loaded
+    into a freshly built transform continues the same episode.
+
+    Only one ObservationDelay per env, before any :class:`AugmentState`
+    (a misplaced or second one raises a ValueError when the env is built).
+
     Several ``in_keys`` (e.g. dm_control's ``"position"`` and ``"velocity"``)
     travel in one packet: they are delayed together and each is held under
     its out_key.
@@ -59,6 +68,11 @@ class ObservationDelay(_EnvStatefulTransform):
         loss_prob (float, optional): probability that a packet is lost (never
             arrives), drawn independently per packet at send time. Defaults
             to ``0.0``.
+        fault (LinkFault or sequence of LinkFault, optional): further loss
+            models of the link (:class:`PacketLoss`, :class:`CommInterruption`
+            or a :class:`LinkFault` of your own); a packet is lost if
+            ``loss_prob`` or any fault drops it. Kept in :attr:`faults`.
+            Defaults to ``None``.
         in_keys (NestedKey or list, optional): the observation keys to delay.
             Defaults to ``["observation"]``.
         out_keys (NestedKey or list, optional): where the held observations
@@ -100,6 +114,7 @@ class ObservationDelay(_EnvStatefulTransform):
         jitter=0,
         *,
         loss_prob: float = 0.0,
+        fault=None,
         in_keys: Sequence | None = None,
         out_keys: Sequence | None = None,
         age_key="observation_age",
@@ -110,10 +125,8 @@ class ObservationDelay(_EnvStatefulTransform):
     ):
         delay = check_int("delay", delay)
         jitter = as_jitter(jitter)
-        if not isinstance(loss_prob, (int, float)) or isinstance(loss_prob, bool) or not (
-            0.0 <= float(loss_prob) < 1.0
-        ):
-            raise ValueError(f"loss_prob must be a float in [0, 1), got {loss_prob!r}.")
+        loss_prob = check_prob("loss_prob", loss_prob)
+        faults = as_faults(fault)
         if in_keys is None:
             in_keys = ["observation"]
         super().__init__(in_keys=in_keys, out_keys=out_keys, reset_key=reset_key)
@@ -126,7 +139,9 @@ class ObservationDelay(_EnvStatefulTransform):
             )
         self.delay = delay
         self.jitter = jitter
-        self.loss_prob = float(loss_prob)
+        self.loss_prob = loss_prob
+        self._fault_arg = faults
+        self.__dict__["_faults"] = faults
         self.age_key = unravel_key(age_key)
         self.received_key = unravel_key(received_key)
         self.belief_key = unravel_key(belief_key)
@@ -135,8 +150,41 @@ class ObservationDelay(_EnvStatefulTransform):
         self._belief_dtype = None
         self._make_state()
 
+    _teleop_role = "downlink"
+
     def _make_state(self) -> None:
-        self.channel = DelayChannel(self.delay, self.jitter, self.loss_prob)
+        self.channel = DelayChannel(self.delay, self.jitter, self.loss_prob, faults=self.faults)
+        self.__dict__["_last_payload"] = None
+
+    @property
+    def faults(self) -> tuple:
+        """The link's :class:`LinkFault` s (from ``fault``). It can be replaced
+        until the first reset (the transforms :class:`PacketLoss` and
+        :class:`CommInterruption` placed in the env's Compose add themselves
+        here), not after: the queue's layout depends on it."""
+        return self.__dict__["_faults"]
+
+    @faults.setter
+    def faults(self, value) -> None:
+        value = as_faults(value)
+        if self.channel.allocated and value != self.channel.faults:
+            raise RuntimeError(
+                "ObservationDelay.faults cannot change after the env's first reset; pass "
+                "fault= when building the link (or build a new env)."
+            )
+        self.__dict__["_faults"] = value
+        self.channel.faults = value
+
+    def clone(self):
+        out = super().clone()
+        # Faults that attached themselves from the Compose attach to the
+        # clone again when their own clones are attached.
+        out.faults = out._fault_arg
+        return out
+
+    def set_container(self, container) -> None:
+        super().set_container(container)
+        check_order(self)
 
     @property
     def max_age(self) -> int:
@@ -156,9 +204,9 @@ class ObservationDelay(_EnvStatefulTransform):
 
     def _write(self, td: TensorDictBase, received: torch.Tensor) -> None:
         ch = self.channel
-        for in_key, out_key in zip(self.in_keys, self.out_keys):
+        for i, out_key in enumerate(self.out_keys):
             # A copy: policies and later transforms may write into it.
-            td.set(out_key, ch.held[in_key].clone())
+            td.set(out_key, ch.held(i).clone())
         td.set(self.age_key, ch.age())
         td.set(self.received_key, received)
         if self.counters_key is not None:
@@ -169,18 +217,19 @@ class ObservationDelay(_EnvStatefulTransform):
     ) -> TensorDictBase:
         batch_size = tensordict_reset.batch_size
         payload = {k: tensordict_reset.get(k) for k in self.in_keys}
+        values = list(payload.values())
         ch = self.channel
         mask = self._reset_mask(tensordict, batch_size)
         if not ch.allocated or ch.batch_shape != batch_size:
             self._ensure_specs()
-            ch.allocate(batch_size, payload, tensordict_reset.device)
+            ch.allocate(batch_size, values, tensordict_reset.device)
             mask = None
         if mask is not None:
             mask = mask.unsqueeze(-1)
         ch.reset(mask)
         # s_0 is sent at t = 0 into the current slot: the envs being reset
         # have an empty queue, the others keep theirs untouched.
-        ch.send(payload, mask=mask, advance=False)
+        ch.send(values, mask=mask, advance=False)
         received = ch.deliver()
         tensordict_reset.set(self.belief_key, self._belief(payload, len(batch_size)))
         self._write(tensordict_reset, received)
@@ -193,13 +242,25 @@ class ObservationDelay(_EnvStatefulTransform):
         if not ch.allocated:
             raise self._not_ready()
         payload = {k: next_tensordict.get(k) for k in self.in_keys}
+        # Kept for a native autoreset: then this is the new episode's s_0.
+        self.__dict__["_last_payload"] = payload
         belief = self._belief(payload, ch.bdim)
         ch.tick()
-        ch.send(payload)
+        ch.send(list(payload.values()))
         received = ch.deliver()
         next_tensordict.set(self.belief_key, belief)
         self._write(next_tensordict, received)
         return next_tensordict
+
+    def _native_reset_input(self, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        # The env reset itself inside its step: the raw observation of that
+        # step (which the held one replaced) is the first of the new episode.
+        payload = self.__dict__.get("_last_payload")
+        if payload is None:
+            raise self._not_ready()
+        for k, v in payload.items():
+            tensordict_reset.set(k, v)
+        return tensordict_reset
 
     def packet_counts(self) -> dict[str, torch.Tensor]:
         """Per-env counts since the last reset, as ``{name: (*B,) int64}``.
@@ -254,7 +315,8 @@ class ObservationDelay(_EnvStatefulTransform):
         return observation_spec
 
     def __repr__(self) -> str:
+        fault = f", fault={list(self.faults)}" if self.faults else ""
         return (
             f"{type(self).__name__}(delay={self.delay}, jitter={self.jitter!r}, "
-            f"loss_prob={self.loss_prob}, in_keys={self.in_keys})"
+            f"loss_prob={self.loss_prob}{fault}, in_keys={self.in_keys})"
         )

@@ -1,0 +1,296 @@
+"""Robot-side faults of FreeFloatingEnv: the base mass and its decay (the BSAC
+paper's Tables III and X) as TorchRL transforms.
+
+They change the simulated robot's physics, so they live beside the env they
+act on: the base env must have ``set_base_mass`` (and ``base_mass`` for the
+decay), as :class:`~torchrl_teleop.envs.FreeFloatingEnv` has. They also import
+from ``torchrl_teleop.transforms`` (the old place).
+
+Example (Table III, a 30 kg base under delay 6)::
+
+    >>> from torchrl_teleop.envs import BaseMass
+    >>> from torchrl_teleop.experiment import DelayConfig, make_env
+    >>> env = make_env("bsac", DelayConfig(delay=6), num_envs=2, seed=0, transforms_before=[BaseMass(30.0)])
+    >>> _ = env.reset()
+    >>> env.base_env.base_mass().tolist()
+    [30.0, 30.0]
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from tensordict import TensorDictBase, unravel_key
+from torchrl.data import Composite, Unbounded
+from torchrl.envs.batched_envs import BatchedEnvBase
+from torchrl.envs.transforms import Transform, TransformedEnv
+
+from torchrl_teleop.transforms.faults import _check_float, _check_int, _ClockMixin, _reset_ids
+
+__all__ = ["BaseMass", "BaseMassDecay", "MIN_MASS_FRACTION"]
+
+#: BaseMassDecay's default floor, as a fraction of the nominal mass.
+MIN_MASS_FRACTION = 0.1
+
+
+def _robot_env(transform: Transform):
+    """The innermost env under the transform's TransformedEnv (the robot)."""
+    env = transform.container if transform.__dict__.get("_container") is not None else None
+    if env is None:
+        raise RuntimeError(
+            f"{type(transform).__name__} changes the robot's physics: use it in a TransformedEnv "
+            "whose base env has set_base_mass (e.g. FreeFloatingEnv)."
+        )
+    while isinstance(env, TransformedEnv):
+        env = env.base_env
+    return env
+
+
+def _set_base_mass(robot, mass, env_ids, scale_inertia: bool) -> None:
+    """``robot.set_base_mass`` that leaves the robots' physical state alone.
+
+    FreeFloatingEnv's set_base_mass recomputes the model constants with
+    ``mj_setConst``, which leaves each changed robot's mjData at ``qpos0``: the
+    joints jump to zero, at reset (the reset noise is lost) and in the middle
+    of an episode. The state (``mjSTATE_INTEGRATION``: time, qpos, qvel, act,
+    ctrl, mocap, ...) is saved before the call and restored after it, so only
+    the mass and inertia change. Envs without per-robot MuJoCo data
+    (``SerialEnv`` dispatch) are called as they are.
+    """
+    sim = getattr(robot, "sim", None)
+    models, datas = getattr(sim, "models", None), getattr(sim, "datas", None)
+    if models is None or datas is None:
+        robot.set_base_mass(mass, env_ids, scale_inertia)
+        return
+    import mujoco
+
+    ids = list(range(len(datas))) if env_ids is None else [int(i) for i in env_ids]
+    spec = mujoco.mjtState.mjSTATE_INTEGRATION
+    saved = []
+    for i in ids:
+        m, d = models[i], datas[i]
+        state = np.empty(mujoco.mj_stateSize(m, spec))
+        mujoco.mj_getState(m, d, state, spec)
+        saved.append(state)
+    robot.set_base_mass(mass, env_ids=env_ids, scale_inertia=scale_inertia)
+    for i, state in zip(ids, saved):
+        m, d = models[i], datas[i]
+        mujoco.mj_setState(m, d, state, spec)
+        mujoco.mj_forward(m, d)  # positions, contacts etc. of the restored state
+
+
+# ================================================================ base mass
+class BaseMass(Transform):
+    """Sets the robot's base mass (kg) at every reset; the base inertia scales
+    alike (Table III: 30, 45, 60 (nominal), 75, 90 kg).
+
+    The base env must have ``set_base_mass(mass, env_ids=None, scale_inertia=True)``
+    (:class:`~torchrl_teleop.envs.FreeFloatingEnv`, batched with ``num_envs``);
+    with ``SerialEnv``/``ParallelEnv`` put the transform inside each worker's
+    env. Only the mass and inertia change: the robots' state is kept. The mass is set at reset rather than at construction because a
+    transform meets its env only there (``experiment.make_env`` builds the robot).
+    The data pass through unchanged.
+
+    Args:
+        mass (float): the base mass in kg, > 0.
+        scale_inertia (bool, optional): scale the base inertia by the same ratio
+            as the mass (the paper's "corresponding changes to inertia").
+            Defaults to ``True``.
+
+    Examples:
+        >>> from torchrl.envs import TransformedEnv
+        >>> from torchrl_teleop.envs import FreeFloatingEnv
+        >>> from torchrl_teleop.envs import BaseMass
+        >>> env = TransformedEnv(FreeFloatingEnv(num_envs=2, seed=0), BaseMass(30.0))
+        >>> _ = env.reset()
+        >>> env.base_env.base_mass().tolist()
+        [30.0, 30.0]
+    """
+
+    def __init__(self, mass: float, scale_inertia: bool = True):
+        super().__init__()
+        self.mass = _check_float("mass", mass, 0.0, low_open=True)
+        if not isinstance(scale_inertia, bool):
+            raise ValueError(f"scale_inertia={scale_inertia!r} must be True or False")
+        self.scale_inertia = scale_inertia
+
+    def _robot(self):
+        robot = _robot_env(self)
+        if isinstance(robot, BatchedEnvBase):
+            # The robots' state must be kept across set_base_mass (see
+            # _set_base_mass), which needs their MuJoCo data in this process:
+            # the transform belongs inside each worker.
+            raise TypeError(
+                f"BaseMass cannot set the mass of the robots of a {type(robot).__name__} from outside; put the "
+                "transform inside each worker's env: ParallelEnv(n, lambda: TransformedEnv(robot, BaseMass(m)))."
+            )
+        if not hasattr(robot, "set_base_mass"):
+            raise TypeError(
+                f"BaseMass needs a base env with set_base_mass (e.g. FreeFloatingEnv); "
+                f"got {type(robot).__name__}."
+            )
+        return robot
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        robot = self._robot()
+        ids = _reset_ids(self, tensordict, tensordict_reset.batch_size)
+        _set_base_mass(robot, self.mass, ids, self.scale_inertia)
+        return tensordict_reset
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        self._robot()  # a wrong base env fails when the env is built, before workers start
+        return observation_spec
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(mass={self.mass}, scale_inertia={self.scale_inertia})"
+
+
+class BaseMassDecay(_ClockMixin, Transform):
+    """Reduces the base mass by ``percent`` % of its current value every
+    ``every`` steps of an episode (Table X: m = 2, 4, 6 % every 10 steps, fuel
+    consumption); the inertia scales alike. Each env restarts from the nominal
+    mass at its reset (partial resets included).
+
+    Robot steps ``0..every-1`` of an episode run at the nominal mass ``M``,
+    steps ``k*every .. (k+1)*every - 1`` at ``max(M * (1 - percent/100)**k,
+    min_mass)``: the decay stops at ``min_mass`` (a fuel tank empties; a base
+    of almost no mass would make the simulation unstable). The
+    transform keeps each robot's current mass (in float64, so that the k-th
+    value is exactly k reductions of M) and sets it at every reduction.
+
+    The base env must be a (non-batched-worker) env with ``set_base_mass`` and
+    ``base_mass()`` (:class:`~torchrl_teleop.envs.FreeFloatingEnv`, batched
+    with ``num_envs``); inside ``ParallelEnv`` put it in each worker's env.
+
+    Written keys: ``clock_key`` (steps since reset, ``(*B, 1)`` int64) and, if
+    ``mass_key`` is not None, the base mass in kg during the next robot step
+    (``(*B, 1)`` float32).
+
+    Args:
+        percent (float): ``m``, the reduction per period in %, in ``[0, 100)``.
+        every (int, optional): the period in control steps, ``>= 1``. Defaults to 10.
+
+    Keyword Args:
+        mass (float, optional): the nominal mass in kg. Defaults to ``None``: the
+            mass each robot has at the env's first reset (60 kg for FreeFloatingEnv,
+            or what a :class:`BaseMass` placed before this transform set).
+        min_mass (float, optional): the mass (kg, > 0) at which the decay stops.
+            Defaults to ``None``: ``MIN_MASS_FRACTION`` (10 %) of each robot's
+            nominal mass (6 kg for FreeFloatingEnv; Table X's strongest decay
+            reaches 21 % in a 250-step episode).
+        scale_inertia (bool, optional): scale the inertia with the mass. Defaults to ``True``.
+        clock_key (NestedKey, optional): the step counter. Defaults to ``"fault_clock"``.
+        mass_key (NestedKey or None, optional): defaults to ``"base_mass"``.
+
+    Examples:
+        >>> from torchrl.envs import TransformedEnv
+        >>> from torchrl_teleop.envs import FreeFloatingEnv
+        >>> from torchrl_teleop.envs import BaseMassDecay
+        >>> env = TransformedEnv(FreeFloatingEnv(seed=0), BaseMassDecay(99.0, every=1, min_mass=5.0))
+        >>> [round(m, 4) for m in env.rollout(4)["next", "base_mass"][:, 0].tolist()]
+        [60.0, 5.0, 5.0, 5.0]
+        >>> env = TransformedEnv(FreeFloatingEnv(num_envs=2, seed=0), BaseMassDecay(2.0))
+        >>> td = env.rollout(21)
+        >>> [round(m, 4) for m in td["next", "base_mass"][0, 8:12, 0].tolist()]  # during steps 9..12
+        [60.0, 58.8, 58.8, 58.8]
+        >>> round(td["next", "base_mass"][0, -1, 0].item(), 4)  # during step 21
+        57.624
+    """
+
+    def __init__(
+        self,
+        percent: float,
+        every: int = 10,
+        *,
+        mass: float | None = None,
+        min_mass: float | None = None,
+        scale_inertia: bool = True,
+        clock_key="fault_clock",
+        mass_key="base_mass",
+    ):
+        super().__init__()
+        self.percent = _check_float("percent", percent, 0.0, 100.0)
+        if self.percent >= 100.0:
+            raise ValueError(f"percent={percent!r} must be a finite number in [0, 100) (a mass must stay > 0)")
+        self.every = _check_int("every", every, 1)
+        self.mass = None if mass is None else _check_float("mass", mass, 0.0, low_open=True)
+        self.min_mass = None if min_mass is None else _check_float("min_mass", min_mass, 0.0, low_open=True)
+        if self.mass is not None and self.min_mass is not None and self.min_mass > self.mass:
+            raise ValueError(f"min_mass={min_mass!r} must not exceed mass={mass!r}")
+        if not isinstance(scale_inertia, bool):
+            raise ValueError(f"scale_inertia={scale_inertia!r} must be True or False")
+        self.scale_inertia = scale_inertia
+        self.clock_key = unravel_key(clock_key)
+        self.mass_key = None if mass_key is None else unravel_key(mass_key)
+        self.factor = 1.0 - self.percent / 100.0
+        # Per-robot nominal and current masses (float64), set at the first reset.
+        self._nominal = None
+        self._current = None
+
+    def clone(self):
+        out = super().clone()
+        out._nominal = out._current = None
+        return out
+
+    def _robot(self):
+        robot = _robot_env(self)
+        if isinstance(robot, BatchedEnvBase) or not (hasattr(robot, "set_base_mass") and hasattr(robot, "base_mass")):
+            raise TypeError(
+                "BaseMassDecay needs a base env with set_base_mass and base_mass (e.g. FreeFloatingEnv "
+                f"with num_envs=N), got {type(robot).__name__}; with SerialEnv/ParallelEnv put the "
+                "transform inside each worker's env."
+            )
+        return robot
+
+    def _write_mass(self, td: TensorDictBase) -> None:
+        if self.mass_key is not None:
+            B = td.batch_size
+            td.set(self.mass_key, self._current.to(torch.float32).reshape(*B, 1).to(td.device))
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        robot = self._robot()
+        if self._nominal is None:
+            current = robot.base_mass().to(torch.float64)
+            self._nominal = current if self.mass is None else torch.full_like(current, self.mass)
+            if self.min_mass is None:
+                self._floor = self._nominal * MIN_MASS_FRACTION
+            else:
+                self._floor = torch.full_like(self._nominal, self.min_mass).minimum(self._nominal)
+            self._current = self._nominal.clone()
+            ids = None
+        else:
+            ids = _reset_ids(self, tensordict, tensordict_reset.batch_size)
+        if ids is None:
+            self._current = self._nominal.clone()
+        else:
+            self._current[ids] = self._nominal[ids]
+        nominal = self._nominal if ids is None else self._nominal[ids]
+        _set_base_mass(robot, nominal.numpy(), ids, self.scale_inertia)
+        self._clock_reset(tensordict, tensordict_reset)
+        self._write_mass(tensordict_reset)
+        return tensordict_reset
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        robot = self._robot()
+        clock = self._clock(tensordict) + 1
+        next_tensordict.set(self.clock_key, clock)
+        # Robot step ``clock`` is the first of a new period for these envs.
+        hits = (clock.reshape(-1) % self.every == 0).nonzero().squeeze(-1).tolist()
+        if hits and self.factor != 1.0:
+            # The transform keeps the current masses in float64 (the env's
+            # getter is float32): k reductions give exactly M * f**k.
+            self._current[hits] = (self._current[hits] * self.factor).maximum(self._floor[hits])
+            _set_base_mass(robot, self._current[hits].numpy(), hits, self.scale_inertia)
+        self._write_mass(next_tensordict)
+        return next_tensordict
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        self._robot()  # a wrong base env fails when the env is built, before workers start
+        self._clock_spec(observation_spec)
+        if self.mass_key is not None:
+            B = observation_spec.shape
+            observation_spec[self.mass_key] = Unbounded((*B, 1), dtype=torch.float32, device=observation_spec.device)
+        return observation_spec
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(percent={self.percent}, every={self.every}, mass={self.mass}, min_mass={self.min_mass})"
