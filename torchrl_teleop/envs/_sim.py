@@ -260,9 +260,19 @@ class FreeFloatingSim:
         """Apply ``action`` (num_envs, 3) for one control step; returns a dict of batches.
 
         Commands are clipped to the torque limits (the motors cannot exceed them).
+        A NaN or infinite command of a robot that steps raises a ValueError:
+        MuJoCo would replace it by zero torque with a warning on stderr only.
         """
-        action = np.clip(np.asarray(action, dtype=np.float64).reshape(self.n, N_JOINTS), self.ctrl_low, self.ctrl_high)
+        action = np.asarray(action, dtype=np.float64).reshape(self.n, N_JOINTS)
         idx = range(self.n) if mask is None else np.flatnonzero(mask)
+        stepped = action if mask is None else action[idx]
+        if not np.isfinite(stepped).all():
+            bad = sorted({int(i) for i in np.flatnonzero(~np.isfinite(action).all(-1)) if mask is None or mask[i]})
+            raise ValueError(
+                f"action holds NaN or infinite values for robots {bad}; commands must be finite "
+                f"torques (they are clipped to [{self.ctrl_low.min()}, {self.ctrl_high.max()}] N m)"
+            )
+        action = np.clip(action, self.ctrl_low, self.ctrl_high)
         if self._pool is not None and len(idx) >= 2 * self.cfg.physics_threads:
             # Robots are independent: chunks of them step in parallel threads.
             chunks = np.array_split(np.asarray(idx), self.cfg.physics_threads)

@@ -116,6 +116,13 @@ class _EnvStatefulTransform(Transform):
         out._make_state()
         return out
 
+    def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs):
+        # A freshly built transform may not have computed its specs yet; the
+        # state it loads is stepped with what they record (dtypes, layout).
+        if self.__dict__.get("_container") is not None:
+            self._ensure_specs()
+        super()._load_from_state_dict(state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs)
+
     def _native_reset_input(self, tensordict_reset: TensorDictBase) -> TensorDictBase:
         """What :meth:`_reset` reads on a native autoreset (a shallow copy of
         the root); a transform that needs the raw observation puts it back."""

@@ -188,7 +188,9 @@ class AugmentState(_EnvStatefulTransform):
         """Reads the delays of the transforms before this one (through their
         public attributes only)."""
         od, ad, up, history, required = self._delays()
-        self._od, self._ad = od, ad
+        # Plain references, not child modules: the siblings belong to the
+        # env's Compose (a clone of this transform must not carry them along).
+        self.__dict__["_od"], self.__dict__["_ad"] = od, ad
         self._history = history
         self._required = required
         self.max_lag = up
@@ -321,23 +323,23 @@ class AugmentState(_EnvStatefulTransform):
             raise self._not_ready()
         K = self._history
         meta = st.meta
+        # The policy's own a_t: inverses run last-first, so no ActionDelay
+        # before this transform has swapped it yet.
+        a = tensordict.get(self.action_key)
+        expected = (*st.batch_shape, *self._action_shape)
+        if a.shape != expected:
+            raise ValueError(
+                f"AugmentState: the action {self.action_key!r} has shape {tuple(a.shape)}, but the "
+                f"env's action spec is {expected}; it is not broadcast."
+            )
+        if not bool(torch.isfinite(a).all()):
+            raise ValueError(
+                f"AugmentState: the action {self.action_key!r} holds NaN or infinite values; it "
+                "refuses to put an undefined command into the history (check the policy's output)."
+            )
         if K:
-            # The policy's own a_t: inverses run last-first, so no ActionDelay
-            # before this transform has swapped it yet.
-            a = tensordict.get(self.action_key)
             hist = st._buffers["hist"]
             bd = len(st.batch_shape)
-            expected = (*st.batch_shape, *self._action_shape)
-            if a.shape != expected:
-                raise ValueError(
-                    f"AugmentState: the action {self.action_key!r} has shape {tuple(a.shape)}, but the "
-                    f"env's action spec is {expected}; it is not broadcast."
-                )
-            if not bool(torch.isfinite(a).all()):
-                raise ValueError(
-                    f"AugmentState: the action {self.action_key!r} holds NaN or infinite values; it "
-                    "refuses to put an undefined command into the history (check the policy's output)."
-                )
             hp = meta["hp"]
             hist.select(bd, hp).copy_(a)
             hist.select(bd, hp + K).copy_(a)

@@ -175,6 +175,14 @@ class ObservationDelay(_EnvStatefulTransform):
         self.__dict__["_faults"] = value
         self.channel.faults = value
 
+    def __setattr__(self, name, value):
+        if name == "faults":
+            # A fault may be an nn.Module (PacketLoss is also a transform):
+            # nn.Module.__setattr__ would register it as a child instead.
+            object.__setattr__(self, name, value)
+        else:
+            super().__setattr__(name, value)
+
     def clone(self):
         out = super().clone()
         # Faults that attached themselves from the Compose attach to the
