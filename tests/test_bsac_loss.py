@@ -180,9 +180,11 @@ def test_in_keys_list_every_key():
         ("next", "terminated"),
         ("next", "applied_valid"),
     }
-    loss.set_keys(valid=None, next_belief=("next", "state"))
+    loss.set_keys(valid=None, next_belief="state")  # relative to "next"
     assert ("next", "applied_valid") not in loss.in_keys
     assert ("next", "state") in loss.in_keys and ("next", "belief") not in loss.in_keys
+    loss.set_keys(applied_action=None)  # the policy's own action acts
+    assert "action" in loss.in_keys and ("next", "applied_action") not in loss.in_keys
 
 
 def _grads(loss):
@@ -235,14 +237,14 @@ def _renamed(td):
     return TensorDict(
         {
             "x": td["next", "decision_augmented"],
-            "x_next": td["next", "decision_next_augmented"],
+            ("next", "x_next"): td["next", "decision_next_augmented"],
             ("priv", "b"): td["belief"],
-            ("priv", "b_next"): td["next", "belief"],
-            "u": td["next", "applied_action"],
-            "r": td["next", "reward"],
-            "d": td["next", "done"],
-            "term": td["next", "terminated"],
-            "ok": td["next", "applied_valid"],
+            ("next", "priv", "b_next"): td["next", "belief"],
+            ("next", "u"): td["next", "applied_action"],
+            ("next", "r"): td["next", "reward"],
+            ("next", "d"): td["next", "done"],
+            ("next", "term"): td["next", "terminated"],
+            ("next", "ok"): td["next", "applied_valid"],
         },
         td.batch_size,
     )
@@ -257,7 +259,7 @@ def test_set_keys_renamed_gives_same_losses():
         next_actor_input="x_next",
         belief=("priv", "b"),
         next_belief=("priv", "b_next"),
-        action="u",
+        applied_action="u",
         reward="r",
         done="d",
         terminated="term",
@@ -353,7 +355,7 @@ def test_invalid_rows_contribute_nothing():
     other = td.clone()
     bad = ~td["next", "applied_valid"].squeeze(-1)
     assert bad.sum() == 2
-    for key in [k for k in loss.in_keys if k != loss.tensor_keys.valid]:
+    for key in [k for k in loss.in_keys if k != ("next", loss.tensor_keys.valid)]:
         v = other.get(key)
         if v.dtype == torch.bool:
             v[bad] = ~v[bad]
@@ -388,7 +390,7 @@ def test_all_valid_equals_unmasked_and_all_invalid_is_zero():
     torch.testing.assert_close(unmasked["loss_qvalue"], lq.detach(), rtol=0, atol=1e-5)
     torch.testing.assert_close(unmasked["loss_actor"], la.detach(), rtol=0, atol=1e-5)
 
-    loss.set_keys(valid=("next", "applied_valid"))
+    loss.set_keys(valid="applied_valid")
     none_valid = _make_td(invalid=range(BATCH))
     out = _losses(loss, none_valid, noise)
     for k in ("loss_actor", "loss_qvalue", "loss_alpha", "entropy"):
@@ -650,3 +652,86 @@ def test_learning_rate_changes_are_honoured():
     updater.update(_make_td(seed=2))
     for p0, p in zip(before, loss.parameters()):
         torch.testing.assert_close(p, p0, rtol=0, atol=0)
+
+
+# ------------------------------------------------------- torchrl's key convention
+def test_next_keys_are_relative_and_full_paths_refused():
+    loss = _make_loss()
+    for name in ("reward", "done", "terminated", "applied_action", "valid", "next_belief", "next_actor_input"):
+        with pytest.raises(ValueError, match=rf"key {name}=\('next', 'x'\) is a full path.*pass {name}='x'"):
+            loss.set_keys(**{name: ("next", "x")})
+    # the row's own keys may point into "next" (x_j is written by step t)
+    loss.set_keys(actor_input=("next", "decision_augmented"), belief=("next", "decision_augmented"))
+
+
+def test_sac_trainer_set_keys_keep_the_bsac_tuple():
+    # torchrl's SACTrainer calls exactly this: BSAC's critic must still see
+    # the applied command u_t, not the policy's a_t.
+    loss = _make_loss()
+    td, noise = _make_td(), _noise()
+    td["action"] = td["next", "applied_action"] * 0.5 - 0.1
+    expected = _losses(loss, td, noise)
+    loss.set_keys(reward="reward", done="done", terminated="terminated", action="action")
+    got = _losses(loss, td, noise)
+    for k in expected:
+        torch.testing.assert_close(got[k], expected[k], rtol=0, atol=0)
+    loss.set_keys(applied_action=None)  # now the policy's action acts (Mapping)
+    assert not torch.equal(_losses(loss, td, noise)["loss_qvalue"], expected["loss_qvalue"])
+
+
+def test_gamma_through_make_value_estimator():
+    loss = _make_loss()
+    td, noise = _make_td(), _noise()
+    ref = Reference(loss, lr=1e-3, tau=0.01)
+    loss.make_value_estimator(ValueEstimators.TD0, gamma=0.5)
+    assert loss.gamma == 0.5 and float(loss.value_estimator.gamma) == 0.5
+    ref.gamma = 0.5
+    _, lq, _ = ref.losses(td, noise)
+    torch.testing.assert_close(_losses(loss, td, noise)["loss_qvalue"], lq.detach(), rtol=0, atol=1e-5)
+    shortcut = _make_loss(gamma=0.5)
+    torch.testing.assert_close(_losses(shortcut, td, noise)["loss_qvalue"], lq.detach(), rtol=0, atol=1e-5)
+
+
+def test_forward_writes_the_per_row_td_error():
+    loss = _make_loss()
+    td, noise = _make_td(), _noise()
+    loss(td, noise=noise)
+    ref = Reference(loss, lr=1e-3, tau=0.01)
+    with torch.no_grad():
+        an, lpn = ref.sample(td["next", "decision_next_augmented"], noise[1])
+        bn, b, a = td["next", "belief"], td["belief"], td["next", "applied_action"]
+        qn = torch.stack([q(torch.cat([bn, an], -1)) for q in ref.targets]).min(0).values
+        y = td["next", "reward"] + ref.gamma * (1 - td["next", "terminated"].float()) * (qn - lpn[:, None])
+        q = torch.stack([c(torch.cat([b, a], -1)) for c in ref.critics])
+        expected = (q - y).abs().amax(0).squeeze(-1)
+    assert td["td_error"].shape == (BATCH,)
+    torch.testing.assert_close(td["td_error"], expected, rtol=0, atol=1e-5)
+    loss.set_keys(priority="prio")
+    td2 = _make_td().reshape(2, BATCH // 2)
+    loss(td2)
+    assert td2["prio"].shape == (2, BATCH // 2)
+
+
+def _segment_tree_available() -> bool:
+    try:
+        from torchrl._torchrl import SumSegmentTreeFp32  # noqa: F401
+    except Exception:
+        return False
+    return True
+
+
+@pytest.mark.skipif(
+    not _segment_tree_available(),
+    reason="torchrl's C++ extension (SumSegmentTreeFp32) does not load in this build, so PrioritizedReplayBuffer cannot run",
+)
+def test_prioritized_replay_buffer_takes_the_td_error():
+    from torchrl.data import LazyTensorStorage, PrioritizedReplayBuffer
+
+    loss = _make_loss()
+    rb = PrioritizedReplayBuffer(alpha=0.7, beta=0.5, storage=LazyTensorStorage(64), batch_size=BATCH)
+    rb.extend(_make_td(n=64))
+    sample = rb.sample()
+    loss(sample)
+    rb.update_tensordict_priority(sample)
+    prio = rb.sampler._sum_tree[sample["index"]]
+    assert torch.allclose(torch.as_tensor(prio), (sample["td_error"] + rb.sampler._eps) ** 0.7)

@@ -58,38 +58,47 @@ def bsac_keys(algorithm: str) -> dict:
     """The ``set_keys`` kwargs that turn :class:`BSACLoss` into ``algorithm``.
 
     Follows the table in docs/keys.md, so that a recipe differs between the
-    algorithms by keys only:
+    algorithms by keys only (keys of the ``"next"`` step relative to it, see
+    :class:`BSACLoss._AcceptedKeys`):
 
     - ``"bsac"``: actor on the decision's augmented state, critic on the belief
       (the defaults).
     - ``"sacas"``: actor and critic both on the augmented state.
     - ``"mapping"`` and ``"sac"`` (delay-free): both on ``"observation"``, the
-      policy's own ``"action"``, every row valid.
+      policy's own ``"action"`` (no applied command), every row valid.
 
     Example:
         >>> bsac_keys("sacas")["belief"]
         ('next', 'decision_augmented')
-        >>> bsac_keys("sac")["valid"] is None
-        True
+        >>> bsac_keys("sacas")["next_belief"]  # relative to "next"
+        'decision_next_augmented'
+        >>> bsac_keys("sac")["valid"] is None, bsac_keys("sac")["applied_action"] is None
+        (True, True)
     """
     if algorithm == "bsac":
         return {f.name: f.default for f in fields(BSACLoss._AcceptedKeys)}
     if algorithm == "sacas":
         keys = bsac_keys("bsac")
-        keys.update(belief=("next", "decision_augmented"), next_belief=("next", "decision_next_augmented"))
+        keys.update(belief=("next", "decision_augmented"), next_belief="decision_next_augmented")
         return keys
     if algorithm in ("mapping", "sac"):
         keys = bsac_keys("bsac")
         keys.update(
             actor_input="observation",
-            next_actor_input=("next", "observation"),
+            next_actor_input="observation",
             belief="observation",
-            next_belief=("next", "observation"),
-            action="action",
+            next_belief="observation",
+            applied_action=None,
             valid=None,
         )
         return keys
     raise ValueError(f"algorithm must be one of {ALGORITHMS}, got {algorithm!r}")
+
+
+#: The keys read from the ``"next"`` sub-tensordict, given relative to it.
+NEXT_KEYS = ("next_actor_input", "next_belief", "applied_action", "reward", "done", "terminated", "valid")
+#: The keys for which ``set_keys(name=None)`` switches something off.
+_OPTIONAL_KEYS = ("applied_action", "valid")
 
 
 def _check_key(name: str, key) -> NestedKey:
@@ -98,6 +107,16 @@ def _check_key(name: str, key) -> NestedKey:
     )
     if not ok:
         raise ValueError(f"key {name} must be a str or a non-empty tuple of str, got {key!r}")
+    if isinstance(key, tuple) and len(key) == 1:
+        key = key[0]
+    if name in NEXT_KEYS and (key == "next" or (isinstance(key, tuple) and key[0] == "next")):
+        rel = key[1:] if isinstance(key, tuple) else ()
+        rel = rel[0] if len(rel) == 1 else rel
+        raise ValueError(
+            f"key {name}={key!r} is a full path, but {name} is read from the 'next' step and given "
+            f"relative to it, as torchrl's SACLoss takes reward='reward' for ('next', 'reward'): "
+            f"pass {name}={rel!r}."
+        )
     return key
 
 
@@ -132,8 +151,22 @@ class BSACLoss(LossModule):
         loss_function (str): ``"l2"``: 0.5 * (Q - y)^2 as in Eq. 24 (note that
             torchrl's "l2" has no 0.5); ``"smooth_l1"``: Huber. Default "l2".
 
-    Keys (``set_keys``; see :class:`_AcceptedKeys` and docs/keys.md). All keys
-    are full keys of the row (``("next", "reward")``, not ``"reward"``).
+    Keys (``set_keys``; see :class:`_AcceptedKeys` and docs/keys.md) follow
+    torchrl's convention: the keys of the transition's outcome (robot step t),
+    read from the ``"next"`` sub-tensordict, are given relative to it
+    (``reward="reward"`` means ``("next", "reward")``, as in ``SACLoss``); the
+    others are keys of the row. ``action`` is the env's action key (the
+    policy's ``a_t``); the command that acted on the robot is
+    ``applied_action`` (ActionDelay's ``u_t``), or ``action`` when
+    ``applied_action`` is None. So torchrl's ``SACTrainer``, which calls
+    ``set_keys(reward="reward", done="done", terminated="terminated",
+    action="action")``, leaves BSAC's training tuple as it is.
+
+    Discount: ``make_value_estimator(ValueEstimators.TD0, gamma=...)`` (the
+    ``gamma`` argument is a shortcut for it) sets the gamma of the TD(0)
+    target. ``forward`` writes the per-row TD error ``max_i |Q_i(b, a) - y|``
+    under the ``priority`` key of the input tensordict (``"td_error"``), so a
+    ``PrioritizedReplayBuffer`` can ``update_tensordict_priority`` it.
 
     ``forward(td)`` returns a TensorDict with ``loss_actor``, ``loss_qvalue``,
     ``loss_alpha`` (each backpropagates only into its own parameters, so
@@ -170,6 +203,8 @@ class BSACLoss(LossModule):
         >>> (out["loss_actor"] + out["loss_qvalue"] + out["loss_alpha"]).backward()
         >>> sorted(out.keys())
         ['alpha', 'entropy', 'loss_actor', 'loss_alpha', 'loss_qvalue']
+        >>> td["td_error"].shape  # per row, for prioritized replay
+        torch.Size([8])
         >>> # the delay-free SAC baseline: same class, other keys
         >>> sac = BSACLoss(make_actor("observation", 37, spec), make_critic(37, 3))
         >>> sac.set_keys(**bsac_keys("sac"))
@@ -179,32 +214,47 @@ class BSACLoss(LossModule):
     class _AcceptedKeys:
         """The tensordict keys BSACLoss reads (all settable with ``set_keys``).
 
+        Keys marked *next* are read from the ``"next"`` sub-tensordict and
+        given relative to it (a full path such as ``("next", "reward")``
+        raises a ValueError that says what to pass); the others are keys of
+        the row (they may point into ``"next"``, as ``actor_input`` does).
+
         Attributes:
             actor_input: x_j, what the policy saw when it chose the applied
                 command. Default ``("next", "decision_augmented")``.
-            next_actor_input: x_{j+1}. Default ``("next", "decision_next_augmented")``.
+            next_actor_input: *next*, x_{j+1}. Default ``"decision_next_augmented"``.
             belief: the critic input b_j (privileged true state). Default ``"belief"``.
-            next_belief: b_{j+1}. Default ``("next", "belief")``.
-            action: the command that acted, u_t. Default ``("next", "applied_action")``.
-            reward: Default ``("next", "reward")``.
-            done: Default ``("next", "done")``; declared for torchrl tooling, not
+            next_belief: *next*, b_{j+1}. Default ``"belief"``.
+            action: the env's action key, the policy's own a_t. Default
+                ``"action"``; it is the command that acted only when
+                ``applied_action`` is None (Mapping, delay-free SAC).
+            applied_action: *next*, the command that acted, u_t. Default
+                ``"applied_action"``; ``None`` means ``action``.
+            reward: *next*. Default ``"reward"``.
+            done: *next*. Default ``"done"``; declared for torchrl tooling, not
                 read: only ``terminated`` stops bootstrapping.
-            terminated: Default ``("next", "terminated")``.
-            valid: bool mask of rows to train on. Default
-                ``("next", "applied_valid")``; ``set_keys(valid=None)`` means
-                every row is valid (unlike the other keys, for which ``None``
-                restores the default, as in torchrl).
+            terminated: *next*. Default ``"terminated"``.
+            valid: *next*, bool mask of rows to train on. Default
+                ``"applied_valid"``; ``set_keys(valid=None)`` means every row
+                is valid.
+            priority: where ``forward`` writes the per-row TD error. Default
+                ``"td_error"``.
+
+        ``None`` restores a key's default, as in torchrl, except for
+        ``applied_action`` and ``valid``, where it switches them off.
         """
 
         actor_input: NestedKey = ("next", "decision_augmented")
-        next_actor_input: NestedKey = ("next", "decision_next_augmented")
+        next_actor_input: NestedKey = "decision_next_augmented"
         belief: NestedKey = "belief"
-        next_belief: NestedKey = ("next", "belief")
-        action: NestedKey = ("next", "applied_action")
-        reward: NestedKey = ("next", "reward")
-        done: NestedKey = ("next", "done")
-        terminated: NestedKey = ("next", "terminated")
-        valid: NestedKey | None = ("next", "applied_valid")
+        next_belief: NestedKey = "belief"
+        action: NestedKey = "action"
+        applied_action: NestedKey | None = "applied_action"
+        reward: NestedKey = "reward"
+        done: NestedKey = "done"
+        terminated: NestedKey = "terminated"
+        valid: NestedKey | None = "applied_valid"
+        priority: NestedKey = "td_error"
 
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
@@ -345,33 +395,49 @@ class BSACLoss(LossModule):
 
     # ------------------------------------------------------------ keys, etc.
     def set_keys(self, **kwargs) -> None:
-        """Set the tensordict keys (see :class:`_AcceptedKeys`).
+        """Set the tensordict keys (see :class:`_AcceptedKeys`): keys of the
+        ``"next"`` step relative to it.
 
-        ``valid=None`` disables the row mask; ``None`` for any other key
-        restores its default.
+        ``valid=None`` disables the row mask and ``applied_action=None`` makes
+        ``action`` the command that acted; ``None`` for any other key restores
+        its default.
         """
         allowed = [f.name for f in fields(self._AcceptedKeys)]
         for name, value in kwargs.items():
             if name not in allowed:
                 raise ValueError(f"{name} is not an accepted key; accepted keys are {allowed}")
-            if value is None and name != "valid":
+            if value is None and name not in _OPTIONAL_KEYS:
                 value = getattr(self.default_keys(), name)
             if value is not None:
-                _check_key(name, value)
+                value = _check_key(name, value)
             setattr(self.tensor_keys, name, value)
         self._forward_value_estimator_keys()
 
+    def _full_key(self, name: str) -> NestedKey | None:
+        """The key ``name`` as a full path of the row (None if switched off)."""
+        key = getattr(self.tensor_keys, name)
+        if key is None or name not in NEXT_KEYS:
+            return key
+        return ("next", *key) if isinstance(key, tuple) else ("next", key)
+
     def _forward_value_estimator_keys(self, **kwargs) -> None:
-        # The TD(0) target is computed in the loss itself; only in_keys change.
+        # The TD(0) target is computed in the loss itself; only in_keys and
+        # the full paths change.
         self._in_keys = None
+        names = ("actor_input", "next_actor_input", "belief", "next_belief", "reward", "terminated")
+        full = {name: self._full_key(name) for name in names}
+        full["acting"] = self._full_key("applied_action") or self._full_key("action")
+        full["valid"] = self._full_key("valid")
+        self.__dict__["_full_keys"] = full
 
     @property
     def in_keys(self):
         if self._in_keys is None:
-            k = self.tensor_keys
-            keys = [k.actor_input, k.next_actor_input, k.belief, k.next_belief, k.action, k.reward, k.done, k.terminated]
-            if k.valid is not None:
-                keys.append(k.valid)
+            f = self._full_key
+            keys = [f("actor_input"), f("next_actor_input"), f("belief"), f("next_belief"),
+                    f("applied_action") or f("action"), f("reward"), f("done"), f("terminated")]
+            if self.tensor_keys.valid is not None:
+                keys.append(f("valid"))
             self._in_keys = list(dict.fromkeys(keys))
         return self._in_keys
 
@@ -445,23 +511,28 @@ class BSACLoss(LossModule):
 
     def _read(self, td: TensorDictBase) -> tuple:
         """The input tensors, flattened to (N, d) rows; read once per update."""
-        k = self.tensor_keys
-        names = ("actor_input", "next_actor_input", "belief", "next_belief", "action", "reward", "terminated")
+        full = self.__dict__.get("_full_keys")
+        if full is None:
+            self._forward_value_estimator_keys()
+            full = self._full_keys
+        names = ("actor_input", "next_actor_input", "belief", "next_belief", "acting", "reward", "terminated")
         out = []
         for name in names:
-            value = td.get(getattr(k, name), None)
+            key = full[name]
+            value = td.get(key, None)
             if value is None:
+                shown = {"acting": "applied_action" if self.tensor_keys.applied_action is not None else "action"}.get(name, name)
                 raise KeyError(
-                    f"BSACLoss reads {name}={getattr(k, name)!r}, which the tensordict lacks; "
+                    f"BSACLoss reads {shown}={key!r}, which the tensordict lacks; "
                     "see docs/keys.md, bsac_keys() and set_keys()"
                 )
             out.append(value)
         x, next_x, belief, next_belief, action, reward, terminated = out
         valid = None
-        if k.valid is not None:
-            valid = td.get(k.valid, None)
+        if full["valid"] is not None:
+            valid = td.get(full["valid"], None)
             if valid is None:
-                raise KeyError(f"BSACLoss reads valid={k.valid!r}, which the tensordict lacks (set_keys(valid=None) for none)")
+                raise KeyError(f"BSACLoss reads valid={full['valid']!r}, which the tensordict lacks (set_keys(valid=None) for none)")
             valid = valid.reshape(-1)
         return (
             x.flatten(0, -2),
@@ -474,12 +545,14 @@ class BSACLoss(LossModule):
             valid,
         )
 
-    def _losses(self, x, next_x, belief, next_belief, action, reward, terminated, valid, noise=None):
+    def _losses(self, x, next_x, belief, next_belief, action, reward, terminated, valid, noise=None, td_error=None):
         """The loss terms on plain tensors (the hot path of forward and of BSACUpdater.update).
 
         ``noise``: optional standard-normal draws of shape (2, N, A): [0] for the
         actor term's action, [1] for the next action (fixes the randomness in
-        tests); drawn here if None.
+        tests); drawn here if None. ``td_error``: a list that receives the
+        detached per-row ``max_i |Q_i - y|`` (forward asks for it; the update
+        path does not, and runs the same ops as without it).
 
         Returns (loss_actor, loss_qvalue, loss_alpha, alpha, entropy), scalars.
         """
@@ -513,6 +586,8 @@ class BSACLoss(LossModule):
             y = torch.addcmul(reward.squeeze(-1), not_term, next_v, value=self.gamma)
 
         q = qnet.functional(online, belief, action).squeeze(-1)  # (N_nets, B)
+        if td_error is not None:
+            td_error.append((q.detach() - y).abs_().amax(0))
         if self.loss_function == "l2":
             per_row = (q - y).square_().sum(0).mul_(0.5)
         else:
@@ -533,13 +608,23 @@ class BSACLoss(LossModule):
         """Losses on a batch of rows (any batch shape; rows are flattened).
 
         Args:
-            tensordict: rows carrying the loss's keys (see :class:`_AcceptedKeys`).
+            tensordict: rows carrying the loss's keys (see :class:`_AcceptedKeys`);
+                the per-row TD error is written into it under ``priority``.
             noise: optional standard-normal draws of shape (2, N, A) for the
                 reparametrised actions, [0] for the actor term, [1] for the
                 next action; drawn here if None. Fixing it makes a forward
                 pass deterministic (tests, comparisons).
         """
-        loss_actor, loss_qvalue, loss_alpha, alpha, entropy = self._losses(*self._read(tensordict), noise=noise)
+        td_error = []
+        loss_actor, loss_qvalue, loss_alpha, alpha, entropy = self._losses(
+            *self._read(tensordict), noise=noise, td_error=td_error
+        )
+        # The per-row priority, in the input's batch shape (torchrl's
+        # PrioritizedReplayBuffer reads it back with update_tensordict_priority).
+        priority = td_error[0]
+        if priority.numel() == tensordict.batch_size.numel():
+            priority = priority.reshape(tensordict.batch_size)
+        tensordict.set(self.tensor_keys.priority, priority)
         return TensorDict(
             {
                 "loss_actor": loss_actor,
