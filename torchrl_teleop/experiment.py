@@ -19,7 +19,7 @@ import json
 import math
 import os
 import tempfile
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -69,12 +69,28 @@ class DelayConfig:
             raise ValueError(f"obs_delay={self.obs_delay!r} must be an integer in [0, delay={self.delay}]")
         if self.history is not None and (isinstance(self.history, bool) or not isinstance(self.history, int) or self.history < 1):
             raise ValueError(f"history={self.history!r} must be None or an integer >= 1 (commands in the augmented state)")
+        if self.history is not None and self.history < self.required_history:
+            raise ValueError(
+                f"history={self.history} is too short for this link: it must cover d_o + xi_o + d_a + xi_a = "
+                f"{self.required_history} commands; pass history >= {self.required_history} (or None)"
+            )
         if self.initial not in INITIAL_COMMANDS:
             raise ValueError(f"initial={self.initial!r} is not supported; allowed values: {list(INITIAL_COMMANDS)}")
 
     @property
     def action_delay(self) -> int:
         return self.delay - self.obs_delay
+
+    @property
+    def required_history(self) -> int:
+        """The history K an augmented state needs on this link: the largest
+        age plus the uplink lag, d_o + xi_o + d_a + xi_a."""
+        return self.delay + self.obs_jitter + self.action_jitter
+
+    @property
+    def effective_history(self) -> int:
+        """The K that AugmentState uses: ``history``, else :attr:`required_history`."""
+        return self.required_history if self.history is None else self.history
 
     def describe(self) -> str:
         kind = "random" if (self.obs_jitter or self.action_jitter) else "constant"
@@ -119,6 +135,70 @@ def make_env(
     if seed is not None:
         env.set_seed(seed)
     return env
+
+
+def policy_history(meta: dict) -> int | None:
+    """The history K of the policy described by ``meta`` (a policy file's
+    metadata, see :func:`save_policy`): the ``history`` of its training delay,
+    else the K that delay required; None for policies that read the
+    observation only (Mapping, delay-free SAC), which any delay can feed."""
+    algorithm = check_algorithm(meta["algorithm"])
+    if POLICY_KEY[algorithm] != "augmented":
+        return None
+    return DelayConfig(**meta["delay"]).effective_history
+
+
+def check_policy_covers(meta: dict, delay: DelayConfig) -> DelayConfig:
+    """The delay configuration to evaluate the policy of ``meta`` under ``delay``.
+
+    An augmented-state policy reads a window of K past commands; it can serve
+    every link whose ``d_o + xi_o + d_a + xi_a`` is at most K, with its own K
+    (the returned configuration is ``delay`` with ``history=K``). A link it
+    cannot represent raises a ValueError naming the policy's history, the
+    required one and how to get a policy that covers it, before any env is
+    built. Observation policies (Mapping, SAC) are returned ``delay`` as is.
+
+    Example:
+        >>> from dataclasses import asdict
+        >>> from torchrl_teleop.experiment import DelayConfig, check_policy_covers
+        >>> meta = {"algorithm": "bsac", "delay": asdict(DelayConfig(6, obs_jitter=2, history=10))}
+        >>> check_policy_covers(meta, DelayConfig(delay=8)).history
+        10
+        >>> check_policy_covers({"algorithm": "bsac", "delay": asdict(DelayConfig(6))}, DelayConfig(delay=8))
+        Traceback (most recent call last):
+        ...
+        ValueError: the policy's history is K=6 commands (trained under constant delay 6 ...), but constant delay 8 (...) needs K >= d_o + xi_o + d_a + xi_a = 8. ...
+    """
+    k = policy_history(meta)
+    if k is None:
+        return delay
+    return _covering(k, delay, f"trained under {DelayConfig(**meta['delay']).describe()}")
+
+
+def _covering(k: int, delay: DelayConfig, origin: str) -> DelayConfig:
+    if delay.history is not None and delay.history != k:
+        raise ValueError(
+            f"the policy's history is K={k} commands, but the delay configuration asks for history={delay.history}; "
+            "leave history=None to evaluate with the policy's own K"
+        )
+    if delay.required_history > k:
+        need = delay.required_history
+        raise ValueError(
+            f"the policy's history is K={k} commands ({origin}), but "
+            f"{delay.describe()} needs K >= d_o + xi_o + d_a + xi_a = {need}. Evaluate it under a link with "
+            f"d_o + xi_o + d_a + xi_a <= {k}, or train a policy that covers this one with a longer history: "
+            f"DelayConfig(..., history={need}) (recipe: delay.history={need})."
+        )
+    return replace(delay, history=k)
+
+
+def _policy_in_dim(policy) -> int | None:
+    """The input width of the policy's first linear layer, if it has one."""
+    for m in policy.modules():
+        n = getattr(m, "in_features", None)
+        if isinstance(n, int) and n > 0:
+            return n
+    return None
 
 
 # ---------------------------------------------------------------- files
@@ -237,11 +317,24 @@ def evaluate(
     transforms_after: tuple = (),
     max_steps: int = 250,
     deterministic: bool = True,
+    meta: dict | None = None,
 ) -> dict:
     """Success rate and steps (mean, std) of ``policy`` over ``episodes`` seeded
-    episodes, simulated as one batch of robots."""
+    episodes, simulated as one batch of robots.
+
+    ``meta`` (a policy file's metadata, from :func:`load_policy`) checks at
+    once that the policy's history covers ``delay`` and evaluates with it
+    (:func:`check_policy_covers`). Without it, an augmented-state policy's
+    history is read from its input width: a policy trained with a longer
+    history than ``delay`` needs is evaluated with its own, and one that is
+    too short raises the same ValueError.
+    """
     if not (isinstance(episodes, int) and episodes >= 1):
         raise ValueError(f"episodes={episodes!r} must be an integer >= 1")
+    if meta is not None:
+        delay = check_policy_covers(meta, delay)
+    elif POLICY_KEY[check_algorithm(algorithm)] == "augmented" and delay.history is None:
+        delay = _history_from_width(policy, delay, algorithm, env_kwargs)
     env = make_env(algorithm, delay, num_envs=episodes, seed=seed, env_kwargs=env_kwargs,
                    transforms_before=transforms_before, transforms_after=transforms_after)
     try:
@@ -250,3 +343,26 @@ def evaluate(
     finally:
         env.close()
     return summarize(res, seed)
+
+
+def _history_from_width(policy, delay: DelayConfig, algorithm: str, env_kwargs) -> DelayConfig:
+    """``delay`` with the history that the policy's input width encodes."""
+    width = _policy_in_dim(policy)
+    if width is None:
+        return delay
+    probe = make_env(algorithm, delay, num_envs=1, env_kwargs=env_kwargs)
+    try:
+        n_x = probe.observation_spec["augmented"].shape[-1]
+        n_obs = probe.observation_spec["observation"].shape[-1]
+        n_act = probe.action_spec.shape[-1]
+    finally:
+        probe.close()
+    if width == n_x:
+        return delay
+    k, rest = divmod(width - n_obs - 1, n_act)
+    if rest or k < 1:
+        raise ValueError(
+            f"the policy reads {width} inputs, which is no augmented state of this env "
+            f"({n_obs} observed + K x {n_act} commands + 1 age); is it a policy of another algorithm or env?"
+        )
+    return _covering(k, delay, f"read from its input width {width}")
