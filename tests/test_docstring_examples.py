@@ -1,16 +1,45 @@
-"""The runnable examples in the env and experiment docstrings run and print what they say."""
+"""The runnable examples in the docstrings of every module of the package run
+and print what they say (the CI's doctest run: ``pytest tests/test_docstring_examples.py``)."""
 
 import doctest
+import importlib
+import pkgutil
 
 import pytest
 
-import torchrl_teleop.envs.free_floating
-import torchrl_teleop.envs.gym
-import torchrl_teleop.experiment
+import torchrl_teleop
+
+MODULES = sorted(
+    info.name for info in pkgutil.walk_packages(torchrl_teleop.__path__, prefix="torchrl_teleop.")
+)
+# Modules whose docstrings carry examples: a module that loses all of them fails.
+WITH_EXAMPLES = {
+    "torchrl_teleop.envs.faults",
+    "torchrl_teleop.envs.free_floating",
+    "torchrl_teleop.envs.gym",
+    "torchrl_teleop.experiment",
+    "torchrl_teleop.objectives.bsac",
+    "torchrl_teleop.objectives.updater",
+    "torchrl_teleop.transforms",
+    "torchrl_teleop.transforms._jitter",
+    "torchrl_teleop.transforms._link",
+    "torchrl_teleop.transforms._state",
+    "torchrl_teleop.transforms.action_delay",
+    "torchrl_teleop.transforms.augment_state",
+    "torchrl_teleop.transforms.faults",
+    "torchrl_teleop.transforms.observation_delay",
+}
 
 
-@pytest.mark.parametrize("module", [torchrl_teleop.envs.free_floating, torchrl_teleop.envs.gym, torchrl_teleop.experiment])
-def test_docstring_examples(module):
+def test_every_module_is_walked():
+    assert set(WITH_EXAMPLES) <= set(MODULES)
+    assert "torchrl_teleop.transforms._channel" in MODULES
+
+
+@pytest.mark.parametrize("name", MODULES)
+def test_docstring_examples(name):
+    module = importlib.import_module(name)
     result = doctest.testmod(module, optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)
-    assert result.attempted > 0
-    assert result.failed == 0
+    assert result.failed == 0, name
+    if name in WITH_EXAMPLES:
+        assert result.attempted > 0, name

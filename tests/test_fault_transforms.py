@@ -689,3 +689,29 @@ def test_robustness_recipe_smoke(tmp_path, monkeypatch):
     assert (out / "robustness.png").read_bytes()[:4] == b"\x89PNG"
     with pytest.raises(SystemExit, match="unknown"):
         recipe.main(["--policy", str(policy), "--scenarios", "packet_los"])
+
+
+def test_strong_decay_stops_at_min_mass():
+    # 99 % every step would drive the base to ~0 kg and MuJoCo into
+    # instability; the decay stops at min_mass (default 10 % of nominal).
+    base = FreeFloatingEnv(num_envs=2, seed=0)
+    env = TransformedEnv(base, BaseMassDecay(99, every=1))
+    td = env.rollout(30, break_when_any_done=False)
+    mass = td["next", "base_mass"][0, :, 0]
+    assert mass.tolist() == [6.0] * 30  # 60 * 0.01 would be 0.6 kg after one step
+    assert torch.isfinite(td["next", "observation"]).all()
+    env = TransformedEnv(FreeFloatingEnv(seed=0), BaseMassDecay(50, every=1, min_mass=20.0))
+    assert env.rollout(5)["next", "base_mass"][:, 0].tolist() == [30.0, 20.0, 20.0, 20.0, 20.0]
+    with pytest.raises(ValueError, match=r"min_mass=0\.0 must be a finite number in \(0\.0, inf\)"):
+        BaseMassDecay(2.0, min_mass=0.0)
+    with pytest.raises(ValueError, match=r"min_mass=70\.0 must not exceed mass=60\.0"):
+        BaseMassDecay(2.0, mass=60.0, min_mass=70.0)
+
+
+def test_robot_faults_live_beside_the_env():
+    import torchrl_teleop.envs as envs
+    import torchrl_teleop.transforms as transforms
+    import torchrl_teleop.transforms.faults as faults
+
+    assert transforms.BaseMass is envs.BaseMass and faults.BaseMassDecay is envs.BaseMassDecay
+    assert envs.BaseMass.__module__ == "torchrl_teleop.envs.faults"

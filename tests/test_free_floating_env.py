@@ -473,3 +473,18 @@ def test_render_rgb_headless():
         pytest.skip(f"no headless GL: {err}")
     assert frame.shape == (64, 64, 3) and frame.dtype == np.uint8
     assert frame.std() > 1.0
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf")])
+def test_non_finite_action_raises(bad):
+    env = FreeFloatingEnv(num_envs=2, seed=0)
+    td = env.reset()
+    action = torch.zeros(2, 3)
+    action[1, 2] = bad
+    td["action"] = action
+    with pytest.raises(ValueError, match=r"action holds NaN or infinite values for robots \[1\]"):
+        env.step(td)
+    # a robot that does not step may hold anything
+    sim = env.sim
+    out = sim.step(action.numpy(), mask=np.array([True, False]))
+    assert np.isfinite(out["observation"]).all()

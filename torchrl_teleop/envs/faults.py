@@ -186,8 +186,8 @@ class BaseMassDecay(_ClockMixin, Transform):
         >>> from torchrl.envs import TransformedEnv
         >>> from torchrl_teleop.envs import FreeFloatingEnv
         >>> from torchrl_teleop.envs import BaseMassDecay
-        >>> env = TransformedEnv(FreeFloatingEnv(seed=0), BaseMassDecay(99.0, every=1, min_mass=5.0))
-        >>> [round(m, 4) for m in env.rollout(4)["next", "base_mass"][:, 0].tolist()]
+        >>> env = TransformedEnv(FreeFloatingEnv(seed=0), BaseMassDecay(99.0, every=2, min_mass=5.0))
+        >>> [round(m, 4) for m in env.rollout(4)["next", "base_mass"][:, 0].tolist()]  # during steps 1..4
         [60.0, 5.0, 5.0, 5.0]
         >>> env = TransformedEnv(FreeFloatingEnv(num_envs=2, seed=0), BaseMassDecay(2.0))
         >>> td = env.rollout(21)
