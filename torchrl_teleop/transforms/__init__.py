@@ -1,6 +1,9 @@
 """Delay transforms: the uplink and downlink of a teleoperation loop.
 
-Compose them in this order (see docs/keys.md for every key they write)::
+Compose them in this order (see docs/keys.md for every key they write); a
+wrong order, or two links of the same kind, raises a ValueError when the env
+is built. Link faults are :class:`LinkFault` s given as a link's ``fault``
+argument (``ObservationDelay(3, fault=PacketLoss(0.2))``)::
 
     >>> from torchrl.envs import GymEnv, TransformedEnv, Compose
     >>> from torchrl_teleop.transforms import ObservationDelay, ActionDelay, AugmentState

@@ -46,7 +46,20 @@ class AugmentState(_EnvStatefulTransform):
     ``K`` (``history``) defaults to ``d_o + xi_o + d_a + xi_a`` from the
     :class:`ObservationDelay` and :class:`ActionDelay` before it in the same
     env (``K = d`` for constant delays, which makes ``x_t`` exact); a
-    ``history`` shorter than that raises a ValueError.
+    ``history`` shorter than that (:attr:`required_history`) raises a
+    ValueError. A longer one is a first-class choice: a policy trained with
+    ``history=10`` reads the same input on every link whose
+    ``d_o + xi_o + d_a + xi_a <= 10``, so one policy can serve several delays
+    (see :func:`torchrl_teleop.experiment.check_policy_covers`).
+
+    The siblings are found when the transform is attached (``set_container``)
+    and found again whenever it is attached anew (a ``clone()`` on another env,
+    of another batch size or delay); what it reads from them goes through
+    their public API only (:meth:`ActionDelay.reserve_initial`,
+    :meth:`ActionDelay.initial_commands`, :attr:`ActionDelay.constant_lag`,
+    key names). Its window and ring are registered buffers (``state_dict()``,
+    ``.to()``). An action of the wrong shape, NaN or infinite, raises a
+    ValueError at the step rather than entering the history.
 
     It also writes, in ``"next"`` of robot step t, the augmented states of the
     decision ``j = t - applied_lag`` whose command the robot applied:
