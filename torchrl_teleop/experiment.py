@@ -333,10 +333,17 @@ def evaluate(
         raise ValueError(f"episodes={episodes!r} must be an integer >= 1")
     if meta is not None:
         delay = check_policy_covers(meta, delay)
-    elif POLICY_KEY[check_algorithm(algorithm)] == "augmented" and delay.history is None:
-        delay = _history_from_width(policy, delay, algorithm, env_kwargs)
-    env = make_env(algorithm, delay, num_envs=episodes, seed=seed, env_kwargs=env_kwargs,
-                   transforms_before=transforms_before, transforms_after=transforms_after)
+
+    def build(delay):
+        return make_env(algorithm, delay, num_envs=episodes, seed=seed, env_kwargs=env_kwargs,
+                        transforms_before=transforms_before, transforms_after=transforms_after)
+
+    env = build(delay)
+    if meta is None and POLICY_KEY[check_algorithm(algorithm)] == "augmented" and delay.history is None:
+        covering = _history_from_width(policy, delay, env)
+        if covering is not delay:
+            env.close()
+            env = build(covering)
     try:
         torch.manual_seed(seed)
         res = run_episodes(policy, env, max_steps=max_steps, deterministic=deterministic)
@@ -345,24 +352,25 @@ def evaluate(
     return summarize(res, seed)
 
 
-def _history_from_width(policy, delay: DelayConfig, algorithm: str, env_kwargs) -> DelayConfig:
-    """``delay`` with the history that the policy's input width encodes."""
+def _history_from_width(policy, delay: DelayConfig, env) -> DelayConfig:
+    """``delay`` with the history that the policy's input width encodes
+    (``delay`` itself when ``env``'s augmented state already fits)."""
     width = _policy_in_dim(policy)
-    if width is None:
+    spec = env.observation_spec
+    n_x = spec["augmented"].shape[-1]
+    if width is None or width == n_x:
         return delay
-    probe = make_env(algorithm, delay, num_envs=1, env_kwargs=env_kwargs)
-    try:
-        n_x = probe.observation_spec["augmented"].shape[-1]
-        n_obs = probe.observation_spec["observation"].shape[-1]
-        n_act = probe.action_spec.shape[-1]
-    finally:
-        probe.close()
-    if width == n_x:
-        return delay
+    n_obs = spec["observation"].shape[-1]
+    n_act = env.action_spec.shape[-1]
     k, rest = divmod(width - n_obs - 1, n_act)
     if rest or k < 1:
+        env.close()
         raise ValueError(
             f"the policy reads {width} inputs, which is no augmented state of this env "
             f"({n_obs} observed + K x {n_act} commands + 1 age); is it a policy of another algorithm or env?"
         )
-    return _covering(k, delay, f"read from its input width {width}")
+    try:
+        return _covering(k, delay, f"read from its input width {width}")
+    except ValueError:
+        env.close()
+        raise

@@ -96,6 +96,7 @@ class DelayChannel(LazyBuffers):
             self.batch_shape = None
             self.fast = self.is_constant
             self.slots = []
+            self._names = []
             return
         self.batch_shape = torch.Size(meta["batch_shape"])
         self.bdim = len(self.batch_shape)
@@ -105,6 +106,8 @@ class DelayChannel(LazyBuffers):
         # Slot views, made once: indexing a Python list is cheaper than a
         # tensor index at every step.
         self.slots = [list(b[f"ring{i}"].unbind(0)) for i in range(meta["n"])]
+        # (ring, held) buffer names of each payload, made once.
+        self._names = [(f"ring{i}", f"held{i}") for i in range(meta["n"])]
 
     def allocate(self, batch_shape, payload: list, device) -> None:
         B = torch.Size(batch_shape)
@@ -142,7 +145,7 @@ class DelayChannel(LazyBuffers):
 
     def held(self, i: int) -> torch.Tensor:
         """The held value of payload ``i`` (a tensor the channel never writes into)."""
-        return self._buffers[f"held{i}"]
+        return self._buffers[self._names[i][1]]
 
     @staticmethod
     def _feat(mask: torch.Tensor, value: torch.Tensor) -> torch.Tensor:
@@ -292,13 +295,13 @@ class DelayChannel(LazyBuffers):
             # env's episode is that old; before that, the held value stays.
             got = clock >= self.delay
             p = (self.meta["pos"] - self.delay) % self.length
-            for i, slots in enumerate(self.slots):
+            for (_, held), slots in zip(self._names, self.slots):
                 slot = slots[p]
                 if self.has_virtual:
                     # Virtual packets fill the slots of the first steps.
-                    b[f"held{i}"] = slot.clone()
+                    b[held] = slot.clone()
                 else:
-                    b[f"held{i}"] = torch.where(self._feat(got, slot), slot, b[f"held{i}"])
+                    b[held] = torch.where(self._feat(got, slot), slot, b[held])
             return got
         arrival = b["arrival"]
         send_time = b["send_time"]
@@ -309,11 +312,11 @@ class DelayChannel(LazyBuffers):
         held_time = b["held_time"]
         got = best > held_time
         b["held_time"] = torch.maximum(best, held_time)
-        for i in range(self.meta["n"]):
-            ring = b[f"ring{i}"]
+        for ring_name, held in self._names:
+            ring = b[ring_name]
             index = idx.view(*idx.shape, *([1] * (ring.ndim - idx.ndim)))
             picked = torch.take_along_dim(ring, index, dim=0)[0]
-            b[f"held{i}"] = torch.where(self._feat(got, picked), picked, b[f"held{i}"])
+            b[held] = torch.where(self._feat(got, picked), picked, b[held])
         if self.has_virtual:
             real = send_time >= 0
             n_arrived = (arrived & real).sum(0)

@@ -189,6 +189,18 @@ def check_order(transform: Transform) -> None:
             )
 
 
+def all_finite(value: torch.Tensor) -> bool:
+    """True iff every element of ``value`` is finite (no NaN, no +-inf).
+
+    A NaN or an infinity makes the sum non-finite, so a finite sum settles
+    it with one reduction (the common case); only a non-finite sum (which
+    huge finite values may also give) is checked element-wise.
+    """
+    if math.isfinite(value.sum().item()):
+        return True
+    return bool(torch.isfinite(value).all())
+
+
 def counters_spec(batch_shape, device) -> Composite:
     spec = Composite(shape=batch_shape, device=device)
     for name in COUNTER_NAMES:

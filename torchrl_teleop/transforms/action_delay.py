@@ -9,6 +9,7 @@ from torchrl.data import Bounded, Composite, Unbounded
 from ._channel import DelayChannel
 from ._common import (
     _EnvStatefulTransform,
+    all_finite,
     bool_spec,
     check_order,
     counters_spec,
@@ -313,7 +314,7 @@ class ActionDelay(_EnvStatefulTransform):
                 f"ActionDelay: the action {key!r} has shape {tuple(action.shape)}, but the env's "
                 f"action spec is {tuple(expected)} (batch {tuple(ch.batch_shape)}); it is not broadcast."
             )
-        if not bool(torch.isfinite(action).all()):
+        if not all_finite(action):
             raise ValueError(
                 f"ActionDelay: the action {key!r} holds NaN or infinite values; the link refuses "
                 "to send an undefined command to the robot (check the policy's output)."

@@ -6,7 +6,7 @@ import torch
 from tensordict import TensorDictBase, unravel_key
 from torchrl.data import Composite, Unbounded
 
-from ._common import _EnvStatefulTransform, bool_spec, feature_size, preceding_transforms
+from ._common import _EnvStatefulTransform, all_finite, bool_spec, feature_size, preceding_transforms
 from ._jitter import check_int
 from ._state import LazyBuffers
 from .action_delay import ActionDelay
@@ -345,7 +345,7 @@ class AugmentState(_EnvStatefulTransform):
                 f"AugmentState: the action {self.action_key!r} has shape {tuple(a.shape)}, but the "
                 f"env's action spec is {expected}; it is not broadcast."
             )
-        if not bool(torch.isfinite(a).all()):
+        if not all_finite(a):
             raise ValueError(
                 f"AugmentState: the action {self.action_key!r} holds NaN or infinite values; it "
                 "refuses to put an undefined command into the history (check the policy's output)."
