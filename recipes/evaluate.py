@@ -25,18 +25,15 @@ from pathlib import Path
 
 import torch
 
-from torchrl_teleop.envs import OBS_DIM, OBSTACLE_LAYOUTS
-from torchrl_teleop.experiment import INITIAL_COMMANDS, DelayConfig, atomic_write_json, evaluate, load_policy
-
-
-def policy_history(meta: dict) -> int | None:
-    """K of a policy that reads the augmented state (stored, or read off its input size:
-    observation, K commands of 3 torques, the age)."""
-    if meta["algorithm"] not in ("bsac", "sacas"):
-        return None
-    stored = meta["delay"].get("history")
-    obs_dim = OBS_DIM[(meta.get("env_kwargs") or {}).get("mode", "free-floating")]
-    return stored if stored is not None else (meta["in_dim"] - obs_dim - 1) // 3
+from torchrl_teleop.envs import OBSTACLE_LAYOUTS
+from torchrl_teleop.experiment import (
+    INITIAL_COMMANDS,
+    DelayConfig,
+    atomic_write_json,
+    check_policy_covers,
+    evaluate,
+    load_policy,
+)
 
 
 def parse_args(argv=None):
@@ -79,7 +76,8 @@ def main(argv=None) -> dict:
             stored = {"delay": 0, "obs_delay": None, "obs_jitter": 0, "action_jitter": 0, "initial": "zeros"}
         if args.delay is not None and args.obs_delay is None:
             stored["obs_delay"] = None  # split the new round trip evenly
-        delay = DelayConfig(**{**stored, **given}, history=policy_history(meta))
+        # The policy's own history K, or a clear error (before any episode) if K cannot cover the link.
+        delay = check_policy_covers(meta, DelayConfig(**{**stored, **given}))
         # Delay-free SAC deployed under a link reads the held observation, as Mapping does.
         run_as = "mapping" if algorithm == "sac" else algorithm
     env_kwargs = dict(meta.get("env_kwargs") or {})
@@ -93,16 +91,7 @@ def main(argv=None) -> dict:
             raise ValueError("--obstacle-layout needs the obstacle task (--obstacles 1, or a policy trained with obstacles)")
         env_kwargs["obstacles"] = args.obstacle_layout
     t0 = time.time()
-    try:
-        res = evaluate(actor, delay or DelayConfig(0), run_as, episodes=args.episodes, seed=args.seed, env_kwargs=env_kwargs)
-    except ValueError as e:
-        if "history" not in str(e):
-            raise
-        k = policy_history(meta)
-        raise ValueError(f"{args.policy} reads the last K={k} commands (history {k}), and the link {delay.describe()} "
-                         f"needs more ({e}). Train a policy that covers it, e.g. `python recipes/bsac_freefloating.py "
-                         f"algorithm={algorithm} delay.total={delay.delay} delay.obs_jitter={delay.obs_jitter} "
-                         f"delay.history=<K>` with K >= the history named above.") from None
+    res = evaluate(actor, delay or DelayConfig(0), run_as, episodes=args.episodes, seed=args.seed, env_kwargs=env_kwargs)
     res.update(policy=str(args.policy), algorithm=algorithm, delay=None if delay is None else asdict(delay),
                env_kwargs=env_kwargs, wall_s=time.time() - t0)
     link = "no delay (delay-free SAC)" if delay is None else delay.describe()

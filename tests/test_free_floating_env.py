@@ -491,3 +491,18 @@ def test_terminate_on_collision_ends_the_episode_at_the_first_contact():
     assert (outs[True]["terminated"] == (outs[True]["success"] | hit)).all()
     assert not (outs[True]["truncated"] & outs[True]["terminated"]).any()
     np.testing.assert_array_equal(outs[True]["reward"], outs[False]["reward"])  # the same step, the same penalty
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf")])
+def test_non_finite_action_raises(bad):
+    env = FreeFloatingEnv(num_envs=2, seed=0)
+    td = env.reset()
+    action = torch.zeros(2, 3)
+    action[1, 2] = bad
+    td["action"] = action
+    with pytest.raises(ValueError, match=r"action holds NaN or infinite values for robots \[1\]"):
+        env.step(td)
+    # a robot that does not step may hold anything
+    sim = env.sim
+    out = sim.step(action.numpy(), mask=np.array([True, False]))
+    assert np.isfinite(out["observation"]).all()

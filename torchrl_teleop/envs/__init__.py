@@ -40,6 +40,8 @@ _LAZY = {
     "SimConfig": "._sim",
     "model_dir": "._sim",
     "rotmat_to_rpy": "._sim",
+    "BaseMass": ".faults",
+    "BaseMassDecay": ".faults",
     "DEFAULT_OBSTACLES": ".free_floating",
     "OBSTACLE_LAYOUTS": ".free_floating",
     "FreeFloatingEnv": ".free_floating",
@@ -61,6 +63,8 @@ def __dir__():
 
 
 __all__ = [
+    "BaseMass",
+    "BaseMassDecay",
     "DEFAULT_OBSTACLES",
     "FreeFloatingEnv",
     "FreeFloatingGymEnv",

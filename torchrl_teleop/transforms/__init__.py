@@ -1,6 +1,9 @@
 """Delay transforms: the uplink and downlink of a teleoperation loop.
 
-Compose them in this order (see docs/keys.md for every key they write)::
+Compose them in this order (see docs/keys.md for every key they write); a
+wrong order, or two links of the same kind, raises a ValueError when the env
+is built. Link faults are :class:`LinkFault` s given as a link's ``fault``
+argument (``ObservationDelay(3, fault=PacketLoss(0.2))``)::
 
     >>> from torchrl.envs import GymEnv, TransformedEnv, Compose
     >>> from torchrl_teleop.transforms import ObservationDelay, ActionDelay, AugmentState
@@ -14,6 +17,7 @@ Compose them in this order (see docs/keys.md for every key they write)::
 """
 
 from ._jitter import JitterSampler, ReplayJitter, UniformJitter
+from ._link import LinkFault
 from .action_delay import ActionDelay
 from .augment_state import AugmentState
 from .observation_delay import ObservationDelay
@@ -25,13 +29,12 @@ __all__ = [
     "JitterSampler",
     "UniformJitter",
     "ReplayJitter",
+    "LinkFault",
 ]
 
 # Fault and noise scenarios (the paper's robustness tables), see faults.py.
 from .faults import (  # noqa: E402
     ActionNoise,
-    BaseMass,
-    BaseMassDecay,
     CommInterruption,
     ObservationNoise,
     PacketLoss,
@@ -40,8 +43,6 @@ from .faults import (  # noqa: E402
 )
 
 __all__ += [
-    "BaseMass",
-    "BaseMassDecay",
     "PeriodicJointFailure",
     "RandomJointFailure",
     "ActionNoise",
@@ -49,3 +50,13 @@ __all__ += [
     "PacketLoss",
     "CommInterruption",
 ]
+
+
+def __getattr__(name):
+    # The robot-side faults moved beside FreeFloatingEnv; importing them from
+    # here still works (without importing the simulator for the others).
+    if name in ("BaseMass", "BaseMassDecay"):
+        from torchrl_teleop.envs import faults as _robot_faults
+
+        return getattr(_robot_faults, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
