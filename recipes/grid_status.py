@@ -1,7 +1,7 @@
 """Where the grid stands: each cell done / partial (frames) / not started, and the time left.
 
     python recipes/grid_status.py                    # the Fig. 5 grid under results/grid
-    python recipes/grid_status.py --finished         # the finished cells' files to commit
+    git add -f $(python recipes/grid_status.py --finished)   # commit the finished cells' files
     python recipes/grid_status.py --root /tmp/g --seeds 0 --scenarios c-2 r-2 --algorithms bsac sac
 
 The estimate takes the mean wall-clock of the cells finished by this grid (not imported
