@@ -100,6 +100,7 @@ class FreeFloatingEnvConfig(EnvConfig):
     qvel_noise: float = 0.005
     obstacles: Any = False
     obstacle_clearance: float | None = 0.02
+    terminate_on_collision: bool = False
     physics_threads: int = 1
     seed: int | None = None
     device: str = "cpu"
