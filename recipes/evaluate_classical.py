@@ -294,6 +294,42 @@ def read_rows(path):
     return rows
 
 
+def case_order() -> dict:
+    """Robustness case label -> its position in Tables III-X (the nominal case first)."""
+    delay = DelayConfig(delay=6)
+    scen = robustness_scenarios(delay, [delay.obs_delay])
+    order = {"nominal (60 kg, no noise)": -1}
+    for sname in ROBUSTNESS_TABLES:
+        for case in scen[sname].cases:
+            order.setdefault(f"{scen[sname].table}: {case.label}", len(order))
+    return order
+
+
+def merge(args, command):
+    """Adds the rows of another result folder (``--from``) that ``--out`` lacks, in table order,
+    and rewrites classical.csv, classical.md and classical.png."""
+    out, src = Path(args.out), Path(getattr(args, "from"))
+    rows = read_rows(out / "classical.csv")
+    have = {(r["group"], r["case"], r["controller"]) for r in rows}
+    new = [r for r in read_rows(src / "classical.csv") if (r["group"], r["case"], r["controller"]) not in have]
+    order, ctrl = case_order(), {c: i for i, c in enumerate((*CONTROLLERS, "bsac"))}
+    rows = [r for r in rows if r["group"] == "fig5"] + sorted(
+        [r for r in rows + new if r["group"] == "robustness"], key=lambda r: (order.get(r["case"], 1e9), ctrl[r["controller"]]))
+    for r in rows:
+        for k in ("success_rate_stderr", "steps_std", "return_mean", "us_per_decision", "wall_s"):
+            r[k] = float(r[k])
+    tuning = json.loads((out / "tuning.json").read_text())
+    header = {"command": f"{args.command_of_out} ; then {args.command_of_from} ; merged by {command}",
+              "tune_command": tuning["command"], "gains": tuning["gains"], "commit": git_commit(),
+              "date": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+              "wall_min": sum(r["wall_s"] for r in rows) / 60, "episodes": int(rows[0]["episodes"]), "seed": int(rows[0]["seed"])}
+    write_csv(out / "classical.csv", rows, CSV_COLUMNS)
+    atomic_write_bytes(out / "classical.md", to_markdown(rows, header))
+    atomic_write_bytes(out / "classical.png", to_png(rows, f"{header['episodes']} episodes per case, seed {header['seed']}; "
+                                                           "gains from tuning.json"))
+    print(f"merged {len(new)} rows from {src} into {out} ({len(rows)} rows)")
+
+
 def committed_bsac():
     """BSAC's committed numbers: Fig. 5 cells of results/grid (eval.json, seed 31337) and
     results/robustness/robustness.csv (seed 0)."""
@@ -406,12 +442,20 @@ def main(argv=None):
     pl = sub.add_parser("plot", help="redraw classical.png from classical.csv")
     pl.add_argument("--out", default="results/classical")
     pl.add_argument("--title", default="100 episodes per case, seed 31337; gains from tuning.json")
+    mg = sub.add_parser("merge", help="add the rows another evaluate run wrote (--from) to --out, in table order")
+    mg.add_argument("--from", required=True, help="the other run's output folder")
+    mg.add_argument("--out", default="results/classical")
+    mg.add_argument("--command-of-out", required=True, help="the evaluate command that made --out (for the header)")
+    mg.add_argument("--command-of-from", required=True, help="the evaluate command that made --from")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     command = shlex.join(["python", "recipes/evaluate_classical.py", *(sys.argv[1:] if argv is None else argv)])
     if args.stage == "plot":
         out = Path(args.out)
         atomic_write_bytes(out / "classical.png", to_png(read_rows(out / "classical.csv"), args.title))
+        return
+    if args.stage == "merge":
+        merge(args, command)
         return
     if args.stage == "tune":
         if args.episodes_per_seed < 1:
