@@ -63,7 +63,7 @@ def test_kill_at_a_random_moment_then_resume(tmp_path):
 
 KILL_DURING_WRITE = textwrap.dedent('''
     import os, sys, importlib.util
-    import torchrl_teleop.experiment as ex
+    import torchrl_teleop.files as ex
     real = ex.atomic_write_bytes
     def dying(path, data):
         if str(path).endswith("checkpoint.pt") and b"" != data and os.path.exists(path):

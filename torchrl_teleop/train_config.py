@@ -166,11 +166,10 @@ def _bad(name: str, value, allowed: str):
 
 def validate(cfg: DictConfig) -> DictConfig:
     """Checks every value up front; raises ValueError naming the key and the allowed values."""
+    from torchrl_teleop.env_factory import check_algorithm
     from torchrl_teleop.envs import OBSTACLE_LAYOUTS
-    from torchrl_teleop.experiment import ALGORITHMS
 
-    if cfg.algorithm not in ALGORITHMS:
-        _bad("algorithm", cfg.algorithm, str(list(ALGORITHMS)))
+    check_algorithm(cfg.algorithm)
     if cfg.logger.backend not in LOGGERS:
         _bad("logger.backend", cfg.logger.backend, str(list(LOGGERS)))
     if cfg.logger.backend in ("tensorboard", "mlflow"):
@@ -231,7 +230,7 @@ def validate(cfg: DictConfig) -> DictConfig:
 
 def delay_config(cfg: DictConfig):
     """The :class:`~torchrl_teleop.experiment.DelayConfig` of ``cfg.delay``."""
-    from torchrl_teleop.experiment import DelayConfig
+    from torchrl_teleop.env_factory import DelayConfig
 
     d = cfg.delay
     return DelayConfig(d.total, d.obs, d.obs_jitter, d.action_jitter, d.initial, history=d.history)

@@ -1,0 +1,143 @@
+"""Batched deterministic evaluation: one episode per robot of a batch, seeded, with the
+success rate, steps, return and collision rate.
+
+Example:
+    >>> from torchrl_teleop.evaluation import evaluate
+    >>> from torchrl_teleop.env_factory import DelayConfig
+    >>> from torchrl_teleop.modules import make_actor
+    >>> from torchrl_teleop.envs import FreeFloatingEnv
+    >>> actor = make_actor("augmented", 56, FreeFloatingEnv().action_spec, hidden=(32, 32))
+    >>> sorted(evaluate(actor, DelayConfig(delay=6), "bsac", episodes=4, seed=0, max_steps=20))[:4]
+    ['collision_rate', 'episodes', 'return_mean', 'seed']
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
+
+from torchrl_teleop.env_factory import POLICY_KEY, DelayConfig, check_algorithm, make_env
+from torchrl_teleop.policies import _covering, _policy_in_dim, check_policy_covers
+
+@torch.no_grad()
+def run_episodes(policy, env, max_steps: int = 250, deterministic: bool = True) -> dict:
+    """Run one episode in every env of the batch; per env: success, steps, return.
+
+    An episode ends at its first ``done``; robots that finished keep stepping (their
+    later steps are ignored) so that the batch stays in lock-step.
+    """
+    n = max(1, env.batch_size.numel())
+    td = env.reset()
+    finished = torch.zeros(n, dtype=torch.bool)
+    success = torch.zeros(n, dtype=torch.bool)
+    collided = torch.zeros(n, dtype=torch.bool)
+    steps = torch.full((n,), max_steps, dtype=torch.long)
+    returns = torch.zeros(n)
+    mode = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
+    with set_exploration_type(mode):
+        for t in range(max_steps):
+            td = policy(td)
+            td = env.step(td)
+            nxt = td["next"]
+            active = ~finished
+            returns += nxt["reward"].reshape(n) * active
+            if "collision" in nxt.keys():
+                collided |= nxt["collision"].reshape(n) & active
+            done = nxt["done"].reshape(n)
+            new = done & active
+            if "success" in nxt.keys():
+                success |= nxt["success"].reshape(n) & new
+            steps[new] = t + 1
+            finished |= done
+            if finished.all():
+                break
+            td = step_mdp(td)
+    return {"success": success, "steps": steps, "returns": returns, "collision": collided}
+
+
+def summarize(res: dict, seed=None) -> dict:
+    steps = res["steps"].double()
+    n = steps.numel()
+    sr = res["success"].double().mean().item()
+    return {
+        "episodes": n,
+        "seed": seed,
+        "success_rate": sr,
+        "success_rate_stderr": math.sqrt(max(sr * (1 - sr), 0.0) / max(n, 1)),
+        "steps_mean": steps.mean().item(),
+        "steps_std": steps.std(unbiased=False).item() if n > 1 else 0.0,
+        "return_mean": res["returns"].double().mean().item(),
+        "collision_rate": res["collision"].double().mean().item(),
+    }
+
+
+def evaluate(
+    policy,
+    delay: DelayConfig,
+    algorithm: str,
+    episodes: int = 100,
+    seed: int = 0,
+    env_kwargs: dict | None = None,
+    transforms_before: tuple = (),
+    transforms_after: tuple = (),
+    max_steps: int = 250,
+    deterministic: bool = True,
+    meta: dict | None = None,
+) -> dict:
+    """Success rate and steps (mean, std) of ``policy`` over ``episodes`` seeded
+    episodes, simulated as one batch of robots.
+
+    ``meta`` (a policy file's metadata, from :func:`load_policy`) checks at
+    once that the policy's history covers ``delay`` and evaluates with it
+    (:func:`check_policy_covers`). Without it, an augmented-state policy's
+    history is read from its input width: a policy trained with a longer
+    history than ``delay`` needs is evaluated with its own, and one that is
+    too short raises the same ValueError.
+    """
+    if not (isinstance(episodes, int) and episodes >= 1):
+        raise ValueError(f"episodes={episodes!r} must be an integer >= 1")
+    if meta is not None:
+        delay = check_policy_covers(meta, delay)
+
+    def build(delay):
+        return make_env(algorithm, delay, num_envs=episodes, seed=seed, env_kwargs=env_kwargs,
+                        transforms_before=transforms_before, transforms_after=transforms_after)
+
+    env = build(delay)
+    if meta is None and POLICY_KEY[check_algorithm(algorithm)] == "augmented" and delay.history is None:
+        covering = _history_from_width(policy, delay, env)
+        if covering is not delay:
+            env.close()
+            env = build(covering)
+    try:
+        torch.manual_seed(seed)
+        res = run_episodes(policy, env, max_steps=max_steps, deterministic=deterministic)
+    finally:
+        env.close()
+    return summarize(res, seed)
+
+
+def _history_from_width(policy, delay: DelayConfig, env) -> DelayConfig:
+    """``delay`` with the history that the policy's input width encodes
+    (``delay`` itself when ``env``'s augmented state already fits)."""
+    width = _policy_in_dim(policy)
+    spec = env.observation_spec
+    n_x = spec["augmented"].shape[-1]
+    if width is None or width == n_x:
+        return delay
+    n_obs = spec["observation"].shape[-1]
+    n_act = env.action_spec.shape[-1]
+    k, rest = divmod(width - n_obs - 1, n_act)
+    if rest or k < 1:
+        env.close()
+        raise ValueError(
+            f"the policy reads {width} inputs, which is no augmented state of this env "
+            f"({n_obs} observed + K x {n_act} commands + 1 age); is it a policy of another algorithm or env?"
+        )
+    try:
+        return _covering(k, delay, f"read from its input width {width}")
+    except ValueError:
+        env.close()
+        raise
