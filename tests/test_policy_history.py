@@ -67,3 +67,43 @@ def test_one_long_history_policy_serves_delays_2_to_8(tmp_path):
         same = evaluate(loaded, delay, "bsac", episodes=2, seed=0, max_steps=3)  # K read from the width
         assert res == same
         assert res["episodes"] == 2
+
+
+def _ages_and_features(delay, steps=30):
+    from torchrl_teleop.experiment import make_env
+
+    env = make_env("bsac", delay, num_envs=2, seed=0)
+    td = env.rollout(steps)
+    age = td["observation_age"].reshape(-1)
+    return age, td["augmented"][..., -1].reshape(-1)
+
+
+def test_age_scale_history_gives_one_feature_per_age_on_every_covered_link():
+    links = [DelayConfig(4, obs_delay=2, obs_jitter=2, action_jitter=2, history=10, age_scale="history"),
+             DelayConfig(4, history=10, age_scale="history"), DelayConfig(8, history=10, age_scale="history")]
+    seen = {}
+    for delay in links:
+        age, feat = _ages_and_features(delay)
+        # min(z, A + 1) / (K + 1); no age here exceeds A = K - (d_a + xi_a)
+        assert torch.allclose(feat, age.float() / 11)
+        for z, f in zip(age.tolist(), feat.tolist()):
+            seen.setdefault(z, set()).add(round(f, 6))
+    assert all(len(v) == 1 for v in seen.values()) and len(seen) >= 3
+    # the default scale moves with the uplink lag: A + 1 = K - d_a + 1
+    age, feat = _ages_and_features(DelayConfig(4, history=10))
+    assert torch.allclose(feat, age.float() / 9)
+    age, feat = _ages_and_features(DelayConfig(8, history=10))
+    assert torch.allclose(feat, age.float() / 7)
+
+
+def test_age_scale_travels_with_the_policy_and_bad_values_are_named():
+    meta = {"algorithm": "bsac", "delay": asdict(DelayConfig(4, obs_jitter=2, action_jitter=2, history=10, age_scale="history"))}
+    assert check_policy_covers(meta, DelayConfig(8)).age_scale == "history"
+    old = {"algorithm": "bsac", "delay": {k: v for k, v in asdict(DelayConfig(6, history=10)).items() if k != "age_scale"}}
+    assert check_policy_covers(old, DelayConfig(8)).age_scale == "link"  # files written before the field
+    with pytest.raises(ValueError, match=r"age_scale='K' is not supported; allowed values: \['link', 'history'\]"):
+        DelayConfig(6, age_scale="K")
+    from torchrl_teleop.transforms import AugmentState
+
+    with pytest.raises(ValueError, match=r"age_scale=None is not supported"):
+        AugmentState(age_scale=None)

@@ -177,6 +177,7 @@ class AugmentStateConfig(TransformConfig):
     delays before it), the observation keys, the written key."""
 
     history: int | None = None
+    age_scale: str = "link"
     observation_keys: Any = None
     action_key: Any = None
     out_key: Any = "augmented"
@@ -186,10 +187,10 @@ class AugmentStateConfig(TransformConfig):
         super().__post_init__()
 
 
-def _make_augment_state(history=None, observation_keys=None, action_key=None, out_key="augmented"):
+def _make_augment_state(history=None, observation_keys=None, action_key=None, out_key="augmented", age_scale="link"):
     from torchrl_teleop.transforms import AugmentState
 
-    return AugmentState(history, observation_keys=_normalize_hydra_keys(observation_keys),
+    return AugmentState(history, age_scale=age_scale, observation_keys=_normalize_hydra_keys(observation_keys),
                         action_key=_normalize_hydra_key(action_key), out_key=_normalize_hydra_key(out_key))
 
 
@@ -207,6 +208,7 @@ class DelayStackConfig(TransformConfig):
     action_jitter: int = 0
     initial: str = "zeros"
     history: int | None = None
+    age_scale: str = "link"
     _target_: str = "torchrl_teleop.configs._make_delay_stack"
 
     def __post_init__(self) -> None:

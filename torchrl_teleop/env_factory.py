@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from torchrl.envs import Compose, TransformedEnv
 
 from torchrl_teleop.envs import FreeFloatingEnv
+from torchrl_teleop.transforms.augment_state import AGE_SCALES
 
 #: The algorithms of the comparison, trained by the same loss with other keys.
 ALGORITHMS = ("bsac", "sacas", "mapping", "sac")
@@ -43,6 +44,7 @@ class DelayConfig:
     action_jitter: int = 0
     initial: str = "zeros"
     history: int | None = None  # K of AugmentState; None: the link's largest lag
+    age_scale: str = "link"  # AugmentState's age feature: "link" (A + 1) or "history" (K + 1)
 
     def __post_init__(self):
         for name in ("delay", "obs_jitter", "action_jitter"):
@@ -60,6 +62,8 @@ class DelayConfig:
                 f"history={self.history} is too short for this link: it must cover d_o + xi_o + d_a + xi_a = "
                 f"{self.required_history} commands; pass history >= {self.required_history} (or None)"
             )
+        if self.age_scale not in AGE_SCALES:
+            raise ValueError(f"age_scale={self.age_scale!r} is not supported; allowed values: {list(AGE_SCALES)}")
         if self.initial not in INITIAL_COMMANDS:
             raise ValueError(f"initial={self.initial!r} is not supported; allowed values: {list(INITIAL_COMMANDS)}")
 
@@ -96,7 +100,7 @@ def delay_transforms(algorithm: str, delay: DelayConfig) -> list:
         ActionDelay(delay.action_delay, jitter=delay.action_jitter, initial=delay.initial),
     ]
     if POLICY_KEY[algorithm] == "augmented":
-        ts.append(AugmentState(history=delay.history))
+        ts.append(AugmentState(history=delay.history, age_scale=delay.age_scale))
     return ts
 
 

@@ -137,7 +137,7 @@ def _history_from_width(policy, delay: DelayConfig, env) -> DelayConfig:
             f"({n_obs} observed + K x {n_act} commands + 1 age); is it a policy of another algorithm or env?"
         )
     try:
-        return _covering(k, delay, f"read from its input width {width}")
+        return _covering(k, delay, f"read from its input width {width}", delay.age_scale)
     except ValueError:
         env.close()
         raise

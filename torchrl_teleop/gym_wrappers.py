@@ -89,6 +89,8 @@ class DelayWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         initial (str): the commands applied before the first one arrives, ``"zeros"``
             or ``"random"`` (uniform in the action box, drawn at every reset).
         history (int, optional): ``K``; defaults to ``d_o + xi_o + d_a + xi_a``.
+        age_scale (str): the age feature over ``A + 1`` (``"link"``) or ``K + 1``
+            (``"history"``), see :class:`~torchrl_teleop.transforms.AugmentState`.
         obs_loss_prob, action_loss_prob (float): packet loss probability per link.
         augment (bool): observe the augmented state (True) or the held observation.
         transforms (sequence of torchrl Transforms, optional): the whole stack instead of
@@ -129,6 +131,7 @@ class DelayWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         action_jitter: int = 0,
         initial: str = "zeros",
         history: int | None = None,
+        age_scale: str = "link",
         obs_loss_prob: float = 0.0,
         action_loss_prob: float = 0.0,
         augment: bool = True,
@@ -140,7 +143,7 @@ class DelayWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         from torchrl_teleop.transforms import ActionDelay, AugmentState, ObservationDelay
 
         link_args = dict(delay=delay, obs_delay=obs_delay, obs_jitter=obs_jitter, action_jitter=action_jitter,
-                         initial=initial, history=history, obs_loss_prob=obs_loss_prob,
+                         initial=initial, history=history, age_scale=age_scale, obs_loss_prob=obs_loss_prob,
                          action_loss_prob=action_loss_prob, augment=augment)
         # Recorded in env.spec, so that gym.make(env.spec) (and check_env) rebuild the wrapper.
         gym.utils.RecordConstructorArgs.__init__(self, **link_args, transforms=transforms)
@@ -150,7 +153,7 @@ class DelayWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if not isinstance(augment, bool):
             raise ValueError(f"augment={augment!r} must be True or False")
         if transforms is not None:
-            defaults = dict(delay=6, obs_delay=None, obs_jitter=0, action_jitter=0, initial="zeros", history=None,
+            defaults = dict(delay=6, obs_delay=None, obs_jitter=0, action_jitter=0, initial="zeros", history=None, age_scale="link",
                             obs_loss_prob=0.0, action_loss_prob=0.0, augment=True)
             given = sorted(k for k, v in link_args.items() if v != defaults[k])
             if given:
@@ -160,14 +163,14 @@ class DelayWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             self.delay_config = None
         else:
             cfg = DelayConfig(delay=delay, obs_delay=obs_delay, obs_jitter=obs_jitter, action_jitter=action_jitter,
-                              initial=initial, history=history)
+                              initial=initial, history=history, age_scale=age_scale)
             self.delay_config = cfg
             transforms = [
                 ObservationDelay(cfg.obs_delay, jitter=cfg.obs_jitter, loss_prob=obs_loss_prob),
                 ActionDelay(cfg.action_delay, jitter=cfg.action_jitter, initial=cfg.initial, loss_prob=action_loss_prob),
             ]
             if augment:
-                transforms.append(AugmentState(history=cfg.history))
+                transforms.append(AugmentState(history=cfg.history, age_scale=cfg.age_scale))
         self._tap = _InfoTap(env)
         #: The TorchRL side: torchrl's GymWrapper around ``env`` and the delay stack.
         self.torchrl_env = TransformedEnv(GymWrapper(self._tap), Compose(*transforms))

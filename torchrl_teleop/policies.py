@@ -55,10 +55,11 @@ def check_policy_covers(meta: dict, delay: DelayConfig) -> DelayConfig:
     k = policy_history(meta)
     if k is None:
         return delay
-    return _covering(k, delay, f"trained under {DelayConfig(**meta['delay']).describe()}")
+    trained = DelayConfig(**meta["delay"])
+    return _covering(k, delay, f"trained under {trained.describe()}", trained.age_scale)
 
 
-def _covering(k: int, delay: DelayConfig, origin: str) -> DelayConfig:
+def _covering(k: int, delay: DelayConfig, origin: str, age_scale: str = "link") -> DelayConfig:
     if delay.history is not None and delay.history != k:
         raise ValueError(
             f"the policy's history is K={k} commands, but the delay configuration asks for history={delay.history}; "
@@ -72,7 +73,7 @@ def _covering(k: int, delay: DelayConfig, origin: str) -> DelayConfig:
             f"d_o + xi_o + d_a + xi_a <= {k}, or train a policy that covers this one with a longer history: "
             f"DelayConfig(..., history={need}) (recipe: delay.history={need})."
         )
-    return replace(delay, history=k)
+    return replace(delay, history=k, age_scale=age_scale)
 
 
 def _policy_in_dim(policy) -> int | None:

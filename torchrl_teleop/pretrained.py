@@ -240,7 +240,7 @@ class PretrainedPolicy:
             return env
         d = self.delay
         return DelayWrapper(env, delay=d.delay, obs_delay=d.obs_delay, obs_jitter=d.obs_jitter,
-                            action_jitter=d.action_jitter, initial=d.initial, history=d.history,
+                            action_jitter=d.action_jitter, initial=d.initial, history=d.history, age_scale=d.age_scale,
                             augment=self.in_key == "augmented")
 
     def evaluate(self, episodes: int = 100, seed: int = 0, transforms_before=(), transforms_after=(),

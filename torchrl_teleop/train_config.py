@@ -44,6 +44,7 @@ class DelaySection:
     action_jitter: int = 0  # uplink extra delay, uniform in 0..action_jitter
     initial: str = "zeros"  # the commands in flight at reset: "zeros" or "random"
     history: Optional[int] = None  # K of AugmentState; None: the link's largest lag
+    age_scale: str = "link"  # the age feature over A + 1 ("link") or K + 1 ("history": the same on every covered link)
 
 
 @dataclass
@@ -233,7 +234,8 @@ def delay_config(cfg: DictConfig):
     from torchrl_teleop.env_factory import DelayConfig
 
     d = cfg.delay
-    return DelayConfig(d.total, d.obs, d.obs_jitter, d.action_jitter, d.initial, history=d.history)
+    return DelayConfig(d.total, d.obs, d.obs_jitter, d.action_jitter, d.initial, history=d.history,
+                       age_scale=d.age_scale)
 
 
 def scenario_name(cfg: DictConfig) -> str:
@@ -243,7 +245,7 @@ def scenario_name(cfg: DictConfig) -> str:
         return "none"
     d = cfg.delay
     obs = d.total // 2 if d.obs is None else d.obs
-    tail = "" if d.history is None else f"-K{d.history}"
+    tail = ("" if d.history is None else f"-K{d.history}") + ("" if d.age_scale == "link" else "-ageK")
     if obs == d.total // 2 and d.action_jitter == 0 and d.initial == "zeros":
         if d.obs_jitter == 0:
             return f"c-{d.total}{tail}"

@@ -13,6 +13,10 @@ from .action_delay import ActionDelay
 from .observation_delay import ObservationDelay
 
 
+#: The denominators of the age feature (see :class:`AugmentState`).
+AGE_SCALES = ("link", "history")
+
+
 class _AugmentBuffers(LazyBuffers):
     """AugmentState's per-env state: the action window ``hist`` ``(*B, 2K,
     *action)``, the ring of the last augmented states ``xring`` ``(R, *B,
@@ -42,6 +46,10 @@ class AugmentState(_EnvStatefulTransform):
     in ``[0, 1]`` and reads ``1`` exactly when the held state is too old for
     the window (a long blackout); ``"augmented_age_clipped"`` flags those
     steps. Without an :class:`ObservationDelay` before it the age is 0.
+    With ``age_scale="history"`` the feature is ``min(z_t, A + 1) / (K + 1)``
+    instead: the same age gives the same feature on every link the window
+    covers, which is what a policy meant to serve several links needs (with
+    the default ``"link"`` the scale ``A + 1`` moves with the uplink lag).
 
     ``K`` (``history``) defaults to ``d_o + xi_o + d_a + xi_a`` from the
     :class:`ObservationDelay` and :class:`ActionDelay` before it in the same
@@ -84,6 +92,9 @@ class AugmentState(_EnvStatefulTransform):
             the env's only action key).
         age_key (NestedKey, optional): the age key (defaults to the
             ObservationDelay's).
+        age_scale (str, optional): the age feature's denominator: ``"link"``
+            (default, ``A + 1``) or ``"history"`` (``K + 1``, independent of
+            the link).
         out_key, decision_key, decision_next_key, clipped_key (NestedKey,
             optional): names of the written keys.
         reset_key (NestedKey, optional): the env's reset key, if several.
@@ -115,6 +126,7 @@ class AugmentState(_EnvStatefulTransform):
         observation_keys=None,
         action_key=None,
         age_key=None,
+        age_scale="link",
         out_key="augmented",
         decision_key="decision_augmented",
         decision_next_key="decision_next_augmented",
@@ -123,8 +135,11 @@ class AugmentState(_EnvStatefulTransform):
     ):
         if history is not None:
             history = check_int("history", history)
+        if age_scale not in AGE_SCALES:
+            raise ValueError(f"age_scale={age_scale!r} is not supported; allowed values: {list(AGE_SCALES)}")
         super().__init__(reset_key=reset_key)
         self._history_arg = history
+        self.age_scale = age_scale
         if observation_keys is not None:
             if isinstance(observation_keys, (str, tuple)):
                 observation_keys = [observation_keys]
@@ -278,7 +293,8 @@ class AugmentState(_EnvStatefulTransform):
         # (R, *B, n_x): a slot is contiguous, so x is built in place.
         st.set_buffer("xring", torch.zeros((R, *B, self._n_x), dtype=self._dtype, device=device))
         A = self.age_cap
-        st.set_buffer("age_table", torch.arange(A + 2, dtype=self._dtype, device=device).div_(A + 1))
+        scale = A + 1 if self.age_scale == "link" else self._history + 1
+        st.set_buffer("age_table", torch.arange(A + 2, dtype=self._dtype, device=device).div_(scale))
         st.meta = {"batch_shape": tuple(B), "hp": 0, "xp": 0, "got_action": False}
         st.refresh()
 
