@@ -18,7 +18,6 @@ from __future__ import annotations
 import argparse
 import csv
 import io
-import json
 import subprocess
 import sys
 import time
@@ -26,7 +25,7 @@ from pathlib import Path
 
 import torch
 
-from torchrl_teleop.experiment import DelayConfig, atomic_write_bytes, evaluate, load_policy
+from torchrl_teleop.experiment import DelayConfig, atomic_write_bytes, evaluate, figure_png, load_policy
 
 #: What the paper reports for Fig. 7 (d = 6, d_o = 0..6): final returns around 75 for
 #: every split, the highest average returns at d_o = 0 and d_o = 2.
@@ -159,10 +158,7 @@ def plot(rows: list[dict], path: Path) -> None:
     h2, l2 = ax2.get_legend_handles_labels()
     ax1.legend(h1 + h2, l1 + l2, fontsize=8, loc="lower left")
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    plt.close(fig)
-    atomic_write_bytes(path, buf.getvalue())
+    atomic_write_bytes(path, figure_png(fig))
 
 
 def main(argv=None):

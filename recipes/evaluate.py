@@ -9,6 +9,7 @@ history K covers; a link that needs more is refused before any episode.
     python recipes/evaluate.py results/bsac_d6_policy.pt --obs-jitter 2 --json out.json
     python recipes/evaluate.py results/sac_d6_policy.pt --delay 6                 # delay-free SAC deployed under delay
     python recipes/evaluate.py results/bsac_d6_obstacles_policy.pt --obstacles 1 --obstacle-layout beyond
+    python recipes/evaluate.py POLICY --terminate-on-collision 0   # count contacts without ending the episode
 
 Prints the success rate (with its standard error), the steps and, with obstacles, the
 collision rate; ``--json`` writes them with the link the policy actually ran under
@@ -49,6 +50,9 @@ def parse_args(argv=None):
     p.add_argument("--initial", choices=INITIAL_COMMANDS)
     p.add_argument("--obstacles", type=int, choices=(0, 1), help="1: the obstacle task (keeps the policy's layout)")
     p.add_argument("--obstacle-layout", choices=list(OBSTACLE_LAYOUTS))
+    p.add_argument("--terminate-on-collision", type=int, choices=(0, 1),
+                   help="with obstacles: 1 ends an episode at the first contact, 0 lets it go on "
+                        "(default: as the policy was trained)")
     p.add_argument("--threads", type=int, default=1)
     return p.parse_args(argv)
 
@@ -90,6 +94,15 @@ def main(argv=None) -> dict:
         if not env_kwargs.get("obstacles"):
             raise ValueError("--obstacle-layout needs the obstacle task (--obstacles 1, or a policy trained with obstacles)")
         env_kwargs["obstacles"] = args.obstacle_layout
+    if args.terminate_on_collision is not None:
+        if not env_kwargs.get("obstacles"):
+            raise ValueError("--terminate-on-collision needs the obstacle task (--obstacles 1, or a policy trained with obstacles)")
+        if args.terminate_on_collision:
+            env_kwargs["terminate_on_collision"] = True
+        else:
+            env_kwargs.pop("terminate_on_collision", None)
+    elif not env_kwargs.get("obstacles"):
+        env_kwargs.pop("terminate_on_collision", None)
     t0 = time.time()
     res = evaluate(actor, delay or DelayConfig(0), run_as, episodes=args.episodes, seed=args.seed, env_kwargs=env_kwargs)
     res.update(policy=str(args.policy), algorithm=algorithm, delay=None if delay is None else asdict(delay),

@@ -45,7 +45,6 @@ import csv
 import io
 import itertools
 import json
-import math
 import shlex
 import sys
 import time
@@ -65,7 +64,7 @@ from torchrl_teleop.controllers import (  # noqa: E402
     PredictiveMPC,
     RobotModel,
 )
-from torchrl_teleop.experiment import DelayConfig, atomic_write_bytes, atomic_write_json, evaluate, load_policy  # noqa: E402
+from torchrl_teleop.experiment import DelayConfig, atomic_write_bytes, atomic_write_json, evaluate, figure_png, load_policy  # noqa: E402
 
 CONTROLLERS = ("jacobian", "predictive", "mpc")
 NAMES = {"jacobian": "generalized Jacobian on the late state", "predictive": "predictive (model copy)",
@@ -278,10 +277,7 @@ def to_png(rows, title):
             ax.grid(axis="y", alpha=0.3)
     fig.suptitle(title, fontsize=9)
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    plt.close(fig)
-    return buf.getvalue()
+    return figure_png(fig)
 
 
 def read_rows(path):

@@ -50,7 +50,7 @@ import torch
 from tqdm import tqdm
 
 from torchrl_teleop.envs import OBSTACLE_LAYOUTS
-from torchrl_teleop.experiment import DelayConfig, atomic_write_bytes, evaluate, load_policy
+from torchrl_teleop.experiment import DelayConfig, atomic_write_bytes, evaluate, figure_png, load_policy
 from torchrl_teleop.transforms import (
     ActionNoise,
     BaseMass,
@@ -324,10 +324,7 @@ def to_png(rows: list[dict], scen: dict[str, Scenario], title: str) -> bytes:
         ax.axis("off")
     fig.suptitle(title, fontsize=9)
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    plt.close(fig)
-    return buf.getvalue()
+    return figure_png(fig)
 
 
 # ================================================================ main

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import io
 import json
 from pathlib import Path
 
@@ -20,7 +19,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from torchrl_teleop.experiment import atomic_write_bytes  # noqa: E402
+from torchrl_teleop.experiment import atomic_write_bytes, figure_png  # noqa: E402
 
 
 def read_run(run: Path):
@@ -67,9 +66,7 @@ def main(argv=None):
     axes[0].legend(loc="lower right", fontsize=8)
     fig.suptitle(args.title)
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    atomic_write_bytes(args.out, buf.getvalue())
+    atomic_write_bytes(args.out, figure_png(fig))
     print(f"wrote {args.out}")
 
 

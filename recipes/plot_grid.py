@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from torchrl_teleop.experiment import atomic_write_bytes
+from torchrl_teleop.experiment import atomic_write_bytes, figure_png
 from torchrl_teleop.run_folder import read_json
 
 SCENARIOS = ["c-2", "c-4", "c-6", "c-8", "r-2", "r-4", "r-6", "r-8"]
@@ -91,9 +91,7 @@ def table(cells: list[dict]) -> tuple[str, str]:
 
 
 def _save(fig, path: Path):
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
-    atomic_write_bytes(path, buf.getvalue())
+    atomic_write_bytes(path, figure_png(fig, bbox_inches="tight"))
 
 
 def fig5(cells: list[dict], path: Path):
@@ -154,7 +152,6 @@ def fig5(cells: list[dict], path: Path):
                  "held-out success rates (bars: mean; dots: seeds), 70k env steps")
     fig.tight_layout()
     _save(fig, path)
-    plt.close(fig)
 
 
 def fig6(cells: list[dict], path: Path, timing: dict | None):
@@ -186,7 +183,6 @@ def fig6(cells: list[dict], path: Path, timing: dict | None):
         ax.legend(fontsize=8)
     fig.tight_layout()
     _save(fig, path)
-    plt.close(fig)
 
 
 def main(argv=None):

@@ -247,3 +247,33 @@ def test_init_policy_starts_the_actor_from_a_policy_file(tmp_path, recipe):
         recipe.main([f"run.init_policy={tmp_path / 'none.pt'}", f"run.out_dir={tmp_path / 'c'}"])
     with pytest.raises(ValueError, match="terminate_on_collision"):
         recipe.main(["env.terminate_on_collision=true", f"run.out_dir={tmp_path / 'd'}"])
+
+
+def test_evaluate_terminate_on_collision_flag(tmp_path, evaluate_script):
+    """--terminate-on-collision 0/1 overrides how the policy was trained; without obstacles it is refused."""
+    from torchrl_teleop.envs import OBS_DIM, FreeFloatingEnv
+    from torchrl_teleop.experiment import DelayConfig, save_policy
+    from torchrl_teleop.modules import make_actor
+
+    torch.manual_seed(0)
+    in_dim = OBS_DIM["free-floating"] + 6 * 3 + 1
+    actor = make_actor("augmented", in_dim, FreeFloatingEnv().action_spec, hidden=(8, 8))
+    path = tmp_path / "policy.pt"
+    save_policy(path, actor, algorithm="bsac", delay=DelayConfig(6), hidden=(8, 8), in_dim=in_dim,
+                extra={"env_kwargs": {"obstacles": "side", "C_obs": -1.0, "terminate_on_collision": True}})
+    seen, steps = {}, {}
+    for flag in (None, "0", "1"):
+        out = tmp_path / f"{flag}.json"
+        evaluate_script.main([str(path), "--episodes", "2", "--json", str(out)] + ([] if flag is None else ["--terminate-on-collision", flag]))
+        res = json.loads(out.read_text())
+        seen[flag] = res["env_kwargs"]
+        steps[flag] = res["steps_mean"]
+    assert seen[None].get("terminate_on_collision") is True and seen["1"] == seen[None]
+    assert steps["0"] > steps["1"] == steps[None]  # this policy touches a sphere: the episode ends there, or goes on
+    assert "terminate_on_collision" not in seen["0"] and seen["0"]["obstacles"] == "side"
+    out = tmp_path / "free.json"
+    evaluate_script.main([str(path), "--episodes", "2", "--obstacles", "0", "--json", str(out)])
+    kw = json.loads(out.read_text())["env_kwargs"]
+    assert not kw.get("obstacles") and "terminate_on_collision" not in kw
+    with pytest.raises(ValueError, match="--terminate-on-collision needs the obstacle task"):
+        evaluate_script.main([str(path), "--episodes", "2", "--obstacles", "0", "--terminate-on-collision", "1"])

@@ -51,5 +51,19 @@ def atomic_torch_save(obj, path) -> None:
     atomic_write_bytes(path, buf.getvalue())
 
 
+def figure_png(fig, dpi: int = 110, **savefig_kwargs) -> bytes:
+    """A matplotlib figure as PNG bytes (for :func:`atomic_write_bytes`); the figure is closed."""
+    import io
+
+    import matplotlib.pyplot as plt
+
+    buf = io.BytesIO()
+    try:
+        fig.savefig(buf, format="png", dpi=dpi, **savefig_kwargs)
+    finally:
+        plt.close(fig)
+    return buf.getvalue()
+
+
 def atomic_write_json(obj, path) -> None:
     atomic_write_bytes(path, (json.dumps(obj, indent=2, sort_keys=True) + "\n").encode())
