@@ -297,6 +297,15 @@ def train(cfg: DictConfig, out: Path, resume: bool) -> dict:
     loss.set_keys(**keys)
     loss = loss.to(device)
     updater = BSACUpdater(loss, lr=cfg.optim.lr, tau=cfg.optim.tau)
+    # optim.actor_warmup: the first updates train the critic only (the actor's and alpha's
+    # learning rate is 0), so that a policy from run.init_policy meets a critic of its own
+    # behaviour before it follows its gradient.
+    warmup = cfg.optim.actor_warmup
+
+    def freeze_actor(frozen: bool):
+        for group in updater.optimizer.param_groups:
+            if group["name"] in ("actor", "alpha"):
+                group["lr"] = 0.0 if frozen else cfg.optim.lr
     store_keys = list(dict.fromkeys(loss.in_keys))
 
     if cfg.run.init_policy and ckpt is None:
@@ -397,7 +406,9 @@ def train(cfg: DictConfig, out: Path, resume: bool) -> dict:
         rb.extend(batch.reshape(-1).select(*store_keys))
         if frames >= cfg.collector.init_random_frames and len(rb) >= cfg.optim.batch_size:
             n_up = max(1, int(round(cfg.optim.utd * n)))
-            for _ in range(n_up):
+            for i in range(n_up):
+                if warmup and updates + i in (0, warmup):
+                    freeze_actor(updates + i < warmup)
                 metrics = updater.update(rb.sample())
             updates += n_up
             win_updates += n_up

@@ -88,6 +88,7 @@ def to_png(results: dict, policies: dict, links: list, title: str) -> bytes:
     import matplotlib.pyplot as plt
 
     kinds = [k for k in ("c", "r") if any(link.startswith(k + "-") for link in links)]
+    colors = {label: f"C{i % 10}" for i, label in enumerate(policies)}  # one color per policy in every panel
     fig, axes = plt.subplots(1, len(kinds), figsize=(5.2 * len(kinds), 3.8), squeeze=False)
     for ax, kind in zip(axes[0], kinds):
         ks = [link for link in links if link.startswith(kind + "-")]
@@ -99,7 +100,9 @@ def to_png(results: dict, policies: dict, links: list, title: str) -> bytes:
             x = [p[0] for p in pts]
             y = [p[1]["success_rate"] for p in pts]
             e = [p[1]["success_rate_stderr"] for p in pts]
-            ax.errorbar(x, y, yerr=e, marker="o", capsize=3, label=label, lw=2 if label == next(iter(policies)) else 1)
+            ax.errorbar(x, y, yerr=e, marker="o", capsize=3, label=label, color=colors[label],
+                        lw=2.5 if label == next(iter(policies)) else 1.2)
+        ax.set_xticks(sorted({int(link[2:]) for link in ks}))
         ax.set_xlabel("round-trip delay d (steps)")
         ax.set_ylabel("success rate")
         ax.set_ylim(-0.03, 1.03)

@@ -277,3 +277,29 @@ def test_evaluate_terminate_on_collision_flag(tmp_path, evaluate_script):
     assert not kw.get("obstacles") and "terminate_on_collision" not in kw
     with pytest.raises(ValueError, match="--terminate-on-collision needs the obstacle task"):
         evaluate_script.main([str(path), "--episodes", "2", "--obstacles", "0", "--terminate-on-collision", "1"])
+
+
+def test_actor_warmup_trains_the_critic_only_then_everything(tmp_path, recipe):
+    """optim.actor_warmup=N: the first N updates leave the actor and alpha exactly as they were."""
+    from torchrl_teleop.experiment import load_policy
+
+    src = ROOT / "results" / "bsac_d6_policy.pt"
+    a, _ = load_policy(src)
+    runs = {}
+    for warm in (10_000, 20):
+        out = tmp_path / f"w{warm}"
+        recipe.main([f"run.init_policy={src}", f"optim.actor_warmup={warm}", "collector.total_frames=200",
+                     f"run.out_dir={out}", *SMALL, "network.hidden=256"])
+        b, _ = load_policy(out / "policy.pt")
+        runs[warm] = (b, torch.load(out / "checkpoint.pt", weights_only=True))
+    frozen, ckpt = runs[10_000]
+    for (k, x), (_, y) in zip(a.state_dict().items(), frozen.state_dict().items()):
+        torch.testing.assert_close(x, y, atol=0, rtol=0, msg=k)
+    assert ckpt["updates"] > 20
+    log_alpha = [v for k, v in ckpt["loss"].items() if k.endswith("log_alpha")][0]
+    assert float(log_alpha) == 0.0  # alpha_init 1.0, untouched
+    moved, _ = runs[20]
+    assert any(not torch.equal(x, y) for x, y in zip(a.state_dict().values(), moved.state_dict().values()))
+    assert float([v for k, v in runs[20][1]["loss"].items() if k.endswith("log_alpha")][0]) != 0.0
+    with pytest.raises(ValueError, match="optim.actor_warmup must be an integer >= 0"):
+        recipe.main(["optim.actor_warmup=-1", f"run.out_dir={tmp_path / 'bad'}"])

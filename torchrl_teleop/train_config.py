@@ -71,6 +71,7 @@ class OptimSection:
     gamma: float = 0.99
     tau: float = 0.005
     alpha_init: float = 1.0
+    actor_warmup: int = 0  # first updates that train the critic only (actor and alpha frozen): fine-tuning from run.init_policy
 
 
 @dataclass
@@ -195,6 +196,8 @@ def validate(cfg: DictConfig) -> DictConfig:
     for name, v in positive.items():
         if v < 1:
             raise ValueError(f"{name} must be >= 1, got {v}")
+    if cfg.optim.actor_warmup < 0:
+        raise ValueError(f"optim.actor_warmup must be an integer >= 0 (updates), got {cfg.optim.actor_warmup}")
     if cfg.collector.init_random_frames < 0:
         raise ValueError(f"collector.init_random_frames must be >= 0, got {cfg.collector.init_random_frames}")
     if cfg.collector.frames_per_batch % cfg.env.num_envs:
