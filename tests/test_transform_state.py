@@ -413,3 +413,28 @@ class TestLinkArguments:
         with pytest.raises(RuntimeError, match="added after its ObservationDelay's first reset"):
             env.append_transform(PacketLoss(0.1))
             env.rollout(2)
+
+
+@pytest.mark.parametrize("algorithm", ["bsac", "sacas", "mapping"])
+def test_rollout_with_a_policy_that_requires_grad(algorithm):
+    """``env.rollout(n, actor)`` outside ``torch.no_grad()``, as torchrl users write it: the
+    policy's action carries a graph, the delay state must not (it used to raise "a view
+    was created in no_grad mode and is being modified inplace")."""
+    from torchrl_teleop.envs import FreeFloatingEnv
+    from torchrl_teleop.experiment import POLICY_KEY, DelayConfig, make_env
+    from torchrl_teleop.modules import make_actor
+    from torchrl_teleop.transforms import ActionNoise
+
+    delay = DelayConfig(4, obs_jitter=1, action_jitter=1)
+    outs = []
+    for grad in (True, False):
+        env = make_env(algorithm, delay, num_envs=2, seed=3, transforms_after=(ActionNoise(0.1),))
+        torch.manual_seed(0)
+        key = POLICY_KEY[algorithm]
+        actor = make_actor(key, env.observation_spec[key].shape[-1], FreeFloatingEnv().action_spec, hidden=(8, 8))
+        torch.manual_seed(1)
+        with torch.set_grad_enabled(grad):
+            td = env.rollout(12, actor, break_when_any_done=False)
+        assert td["action"].requires_grad == grad
+        outs.append(td.detach())
+    assert_same(outs[0], outs[1])

@@ -249,6 +249,7 @@ class ActionDelay(_EnvStatefulTransform):
         high = high.unsqueeze(len(B)).to(torch.float64)
         return (low + u * (high - low)).to(like.dtype)
 
+    @torch.no_grad()
     def _reset(
         self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
     ) -> TensorDictBase:
@@ -302,6 +303,7 @@ class ActionDelay(_EnvStatefulTransform):
             write_counters(tensordict_reset, self.counters_key, (z, z.clone(), z.clone()))
         return tensordict_reset
 
+    @torch.no_grad()
     def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
         ch = self.channel
         if not ch.allocated:
@@ -335,6 +337,7 @@ class ActionDelay(_EnvStatefulTransform):
         tensordict.set(key, applied)
         return tensordict
 
+    @torch.no_grad()
     def _step(
         self, tensordict: TensorDictBase, next_tensordict: TensorDictBase
     ) -> TensorDictBase:

@@ -298,6 +298,7 @@ class AugmentState(_EnvStatefulTransform):
         st.meta = {"batch_shape": tuple(B), "hp": 0, "xp": 0, "got_action": False}
         st.refresh()
 
+    @torch.no_grad()
     def _reset(
         self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
     ) -> TensorDictBase:
@@ -346,6 +347,7 @@ class AugmentState(_EnvStatefulTransform):
         tensordict_reset.set(self.decision_next_key, x0.clone())
         return tensordict_reset
 
+    @torch.no_grad()
     def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
         st = self._state
         if not st.allocated:
@@ -376,6 +378,7 @@ class AugmentState(_EnvStatefulTransform):
         meta["got_action"] = True
         return tensordict
 
+    @torch.no_grad()
     def _step(
         self, tensordict: TensorDictBase, next_tensordict: TensorDictBase
     ) -> TensorDictBase:
