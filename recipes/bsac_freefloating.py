@@ -296,7 +296,8 @@ def train(cfg: DictConfig, out: Path, resume: bool) -> dict:
     loss = BSACLoss(actor, critic, action_spec=act_spec, gamma=cfg.optim.gamma, alpha_init=cfg.optim.alpha_init)
     loss.set_keys(**keys)
     loss = loss.to(device)
-    updater = BSACUpdater(loss, lr=cfg.optim.lr, tau=cfg.optim.tau)
+    actor_lr = cfg.optim.lr if cfg.optim.actor_lr is None else cfg.optim.actor_lr
+    updater = BSACUpdater(loss, lr=cfg.optim.lr, actor_lr=actor_lr, tau=cfg.optim.tau)
     # optim.actor_warmup: the first updates train the critic only (the actor's and alpha's
     # learning rate is 0), so that a policy from run.init_policy meets a critic of its own
     # behaviour before it follows its gradient.
@@ -305,7 +306,7 @@ def train(cfg: DictConfig, out: Path, resume: bool) -> dict:
     def freeze_actor(frozen: bool):
         for group in updater.optimizer.param_groups:
             if group["name"] in ("actor", "alpha"):
-                group["lr"] = 0.0 if frozen else cfg.optim.lr
+                group["lr"] = 0.0 if frozen else (actor_lr if group["name"] == "actor" else cfg.optim.lr)
     store_keys = list(dict.fromkeys(loss.in_keys))
 
     if cfg.run.init_policy and ckpt is None:

@@ -303,3 +303,22 @@ def test_actor_warmup_trains_the_critic_only_then_everything(tmp_path, recipe):
     assert float([v for k, v in runs[20][1]["loss"].items() if k.endswith("log_alpha")][0]) != 0.0
     with pytest.raises(ValueError, match="optim.actor_warmup must be an integer >= 0"):
         recipe.main(["optim.actor_warmup=-1", f"run.out_dir={tmp_path / 'bad'}"])
+
+
+def test_actor_lr_sets_the_actors_rate_only(tmp_path, recipe):
+    from torchrl_teleop.experiment import load_policy
+
+    src = ROOT / "results" / "bsac_d6_policy.pt"
+    out = tmp_path / "slow"
+    recipe.main([f"run.init_policy={src}", "optim.actor_lr=1e-12", "collector.total_frames=200", f"run.out_dir={out}",
+                 *SMALL, "network.hidden=256"])
+    a, _ = load_policy(src)
+    b, _ = load_policy(out / "policy.pt")
+    for (k, x), (_, y) in zip(a.state_dict().items(), b.state_dict().items()):
+        torch.testing.assert_close(x, y, atol=1e-6, rtol=0, msg=k)
+    ckpt = torch.load(out / "checkpoint.pt", weights_only=True)
+    assert float([v for k, v in ckpt["loss"].items() if k.endswith("log_alpha")][0]) != 0.0  # alpha at optim.lr
+    lrs = {g["name"]: g["lr"] for g in ckpt["optimizer"]["param_groups"]}
+    assert lrs == {"actor": 1e-12, "critic": 3e-4, "alpha": 3e-4}
+    with pytest.raises(ValueError, match="optim.actor_lr must be null or a finite number > 0"):
+        recipe.main(["optim.actor_lr=0", f"run.out_dir={tmp_path / 'bad'}"])

@@ -68,6 +68,7 @@ class OptimSection:
     utd: float = 1.0  # gradient updates per collected frame
     batch_size: int = 256
     lr: float = 3e-4
+    actor_lr: Optional[float] = None  # the actor's learning rate; None: lr (a smaller one keeps a fine-tuned policy near its start)
     gamma: float = 0.99
     tau: float = 0.005
     alpha_init: float = 1.0
@@ -196,6 +197,8 @@ def validate(cfg: DictConfig) -> DictConfig:
     for name, v in positive.items():
         if v < 1:
             raise ValueError(f"{name} must be >= 1, got {v}")
+    if cfg.optim.actor_lr is not None and not (math.isfinite(cfg.optim.actor_lr) and cfg.optim.actor_lr > 0):
+        raise ValueError(f"optim.actor_lr must be null or a finite number > 0, got {cfg.optim.actor_lr}")
     if cfg.optim.actor_warmup < 0:
         raise ValueError(f"optim.actor_warmup must be an integer >= 0 (updates), got {cfg.optim.actor_warmup}")
     if cfg.collector.init_random_frames < 0:
