@@ -17,7 +17,7 @@ from torchrl_teleop.gym_wrappers import DelayWrapper
 from torchrl_teleop.transforms import ObservationNoise
 
 ROOT = Path(__file__).resolve().parents[1]
-NAMES = ["bsac_d6", "bsac_d6_obstacles", "mapping_d6", "sac_d6", "sacas_d6"]
+NAMES = ["bsac_d6", "bsac_d6_obstacle_avoidance", "bsac_d6_obstacles", "mapping_d6", "sac_d6", "sacas_d6"]
 
 
 @pytest.fixture(scope="module")
@@ -38,7 +38,7 @@ def test_load_gives_the_training_env_and_stack(policies, name):
     pretrained.check_env(p, env)
     pretrained.check_env(name, p.make_gym_env())  # by name, and on the Gymnasium env
     assert env.observation_spec[p.in_key].shape[-1] == p.in_dim
-    assert env.base_env.cfg.obstacles == (((-0.12, 0.0, 0.0, 0.05), (0.12, 0.0, 0.0, 0.05)) if "obstacles" in name else ())
+    assert env.base_env.cfg.obstacles == (((-0.12, 0.0, 0.0, 0.05), (0.12, 0.0, 0.0, 0.05)) if "obstacle" in name else ())
     td = env.reset()
     with torch.no_grad():
         a1, a2 = p.actor(td.clone())["action"], p.actor(td.clone())["action"]

@@ -7,7 +7,7 @@ trained on and its held-out results.
 Example:
     >>> from torchrl_teleop import pretrained
     >>> pretrained.list_policies()
-    ['bsac_d6', 'bsac_d6_obstacles', 'mapping_d6', 'sac_d6', 'sacas_d6']
+    ['bsac_d6', 'bsac_d6_obstacle_avoidance', 'bsac_d6_obstacles', 'mapping_d6', 'sac_d6', 'sacas_d6']
     >>> policy = pretrained.load("bsac_d6")
     >>> env = policy.make_env(seed=0)           # FreeFloatingEnv + ObservationDelay(3), ActionDelay(3), AugmentState(6)
     >>> import torch

@@ -1,0 +1,49 @@
+algorithm: bsac
+seed: 0
+delay:
+  total: 6
+  obs: null
+  obs_jitter: 0
+  action_jitter: 0
+  initial: zeros
+  history: null
+  age_scale: link
+env:
+  num_envs: 4
+  obstacles: true
+  obstacle_layout: side
+  c_obs: -10.0
+  terminate_on_collision: false
+collector:
+  total_frames: 140000
+  frames_per_batch: 100
+  init_random_frames: 0
+optim:
+  utd: 1.0
+  batch_size: 256
+  lr: 0.0003
+  gamma: 0.99
+  tau: 0.005
+  alpha_init: 0.1
+  actor_warmup: 5000
+buffer:
+  size: 1000000
+network:
+  hidden: 256
+eval:
+  every: 10000
+  episodes: 20
+  final_episodes: 100
+  final_seed: 31337
+run:
+  out_dir: runs/obstacles/finetune-warmup-cobs10-140k
+  root: ''
+  resume: ''
+  init_policy: results/bsac_d6_policy.pt
+  if_exists: resume
+  checkpoint_every: 10000
+  threads: 1
+  device: auto
+logger:
+  backend: csv
+  train_every: 1000
