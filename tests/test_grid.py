@@ -41,7 +41,8 @@ def test_grid_rerun_skips_finished_resumes_partial_and_starts_the_rest(tmp_path)
         assert (c / "eval.json").exists(), out
     assert "none/sac-s0: finished (eval.json exists); skipped" in out  # SAC is trained once, under c-2
     r2 = json.loads((cells[1] / "eval.json").read_text())["config"]
-    assert r2["delay"] == {"total": 2, "obs": None, "obs_jitter": 1, "action_jitter": 0, "initial": "zeros", "history": None}
+    assert r2["delay"] == {"total": 2, "obs": None, "obs_jitter": 1, "action_jitter": 0, "initial": "zeros", "history": None,
+                           "age_scale": "link"}
     assert json.loads((cells[2] / "eval.json").read_text())["config"]["delay"]["total"] == 0
 
     st = _status().status(g, [0], ["c-2", "r-2"], ["bsac"], total_frames=300)
