@@ -25,7 +25,7 @@ import time
 from pathlib import Path
 
 from torchrl_teleop.experiment import DelayConfig, atomic_write_bytes, atomic_write_json, check_policy_covers
-from torchrl_teleop.experiment import evaluate, figure_png, load_policy
+from torchrl_teleop.experiment import evaluate, figure_png, labelled_file, load_policy, policy_history
 
 LINK = re.compile(r"^([cr])-(\d+)$")
 
@@ -39,15 +39,6 @@ def parse_link(name: str) -> DelayConfig:
     if kind == "r" and (d < 2 or d % 2):
         raise ValueError(f"--links: {name!r}: a random link r-d needs an even d >= 2 (d_a = d/2, d_o = d/2 + U{{0..d/2}})")
     return DelayConfig(d) if kind == "c" else DelayConfig(d, obs_jitter=d // 2)
-
-
-def parse_policy(spec: str) -> tuple[str, Path]:
-    if "=" not in spec:
-        raise ValueError(f"--policy {spec!r}: expected LABEL=PATH (e.g. K10=runs/k10/policy.pt)")
-    label, path = spec.split("=", 1)
-    if not label or not Path(path).is_file():
-        raise ValueError(f"--policy {spec!r}: {path!r} is not a policy file")
-    return label, Path(path)
 
 
 def evaluate_cell(actor, meta, link: str, episodes: int, seed: int) -> dict:
@@ -126,7 +117,7 @@ def main(argv=None) -> dict:
     links = [s.strip() for s in args.links.split(",") if s.strip()]
     for link in links:
         parse_link(link)  # fail now, not after hours
-    specs = dict(parse_policy(s) for s in args.policy)
+    specs = dict(labelled_file("--policy", s) for s in args.policy)
 
     import torch
     from tqdm import tqdm
@@ -145,8 +136,7 @@ def main(argv=None) -> dict:
         actor, meta = load_policy(path)
         loaded[label] = (actor, meta)
         trained = DelayConfig(**meta["delay"])
-        k = trained.effective_history if meta["algorithm"] in ("bsac", "sacas") else None
-        policies[label] = {"path": str(path), "algorithm": meta["algorithm"], "history": k,
+        policies[label] = {"path": str(path), "algorithm": meta["algorithm"], "history": policy_history(meta),
                            "trained": trained.describe() + (", age over K + 1" if trained.age_scale == "history" else ""),
                            "frames": meta.get("frames")}
     todo = [(label, link) for label in specs for link in links if link not in results.get(label, {})]

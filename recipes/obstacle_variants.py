@@ -21,17 +21,8 @@ import sys
 from pathlib import Path
 
 from torchrl_teleop.envs import OBSTACLE_LAYOUTS
-from torchrl_teleop.experiment import DelayConfig, atomic_write_bytes, atomic_write_json, check_policy_covers
-from torchrl_teleop.experiment import evaluate, figure_png, load_policy
-
-
-def parse_variant(spec: str) -> tuple[str, Path]:
-    if "=" not in spec:
-        raise ValueError(f"--variant {spec!r}: expected LABEL=PATH")
-    label, path = spec.rsplit("=", 1)
-    if not label or not Path(path).is_file():
-        raise ValueError(f"--variant {spec!r}: {path!r} is not a policy file")
-    return label, Path(path)
+from torchrl_teleop.experiment import DelayConfig, atomic_write_bytes, atomic_write_json
+from torchrl_teleop.experiment import evaluate, figure_png, labelled_file, load_policy
 
 
 def training(meta: dict, path: Path) -> str:
@@ -112,7 +103,7 @@ def main(argv=None) -> list:
         raise ValueError(f"--seeds {args.seeds!r}: expected comma-separated integers") from None
     if args.episodes < 1:
         raise ValueError(f"--episodes={args.episodes} must be >= 1")
-    variants = dict(parse_variant(s) for s in args.variant)
+    variants = dict(labelled_file("--variant", s) for s in args.variant)
 
     import torch
     from tqdm import tqdm
@@ -128,9 +119,8 @@ def main(argv=None) -> list:
             if row_key(label, layout, seed) not in done]
     for label, layout, seed in tqdm(todo, desc="variant x layout x seed", unit="row", file=sys.stdout):
         actor, meta = loaded[label]
-        delay = check_policy_covers(meta, DelayConfig(**meta["delay"]))
         env_kwargs = {"obstacles": layout, "C_obs": float((meta.get("env_kwargs") or {}).get("C_obs", -1.0))}
-        res = evaluate(actor, delay, meta["algorithm"], episodes=args.episodes, seed=seed, env_kwargs=env_kwargs, meta=meta)
+        res = evaluate(actor, DelayConfig(**meta["delay"]), meta["algorithm"], episodes=args.episodes, seed=seed, env_kwargs=env_kwargs, meta=meta)
         done[row_key(label, layout, seed)] = {
             "label": label, "policy": str(variants[label]), "training": training(meta, variants[label]),
             "layout": layout, "seed": seed, **{k: res[k] for k in ("success_rate", "steps_mean", "steps_std",

@@ -32,7 +32,7 @@ def test_links_parse_and_bad_ones_are_named():
     with pytest.raises(ValueError, match="even d"):
         dt.parse_link("r-3")
     with pytest.raises(ValueError, match="LABEL=PATH"):
-        dt.parse_policy("nolabel.pt")
+        dt.labelled_file("--policy", "nolabel.pt")
 
 
 def test_matrix_covers_refuses_and_resumes(tmp_path, monkeypatch):

@@ -25,11 +25,11 @@ from torchrl_teleop.env_factory import (  # noqa: F401
     make_env,
 )
 from torchrl_teleop.evaluation import evaluate, run_episodes, summarize  # noqa: F401
-from torchrl_teleop.files import atomic_torch_save, atomic_write_bytes, atomic_write_json, figure_png  # noqa: F401
+from torchrl_teleop.files import atomic_torch_save, atomic_write_bytes, atomic_write_json, figure_png, labelled_file  # noqa: F401
 from torchrl_teleop.policies import check_policy_covers, load_policy, policy_history, save_policy  # noqa: F401
 
 __all__ = [
-    "ALGORITHMS", "INITIAL_COMMANDS", "POLICY_KEY", "DelayConfig", "atomic_torch_save", "atomic_write_bytes", "figure_png",
+    "ALGORITHMS", "INITIAL_COMMANDS", "POLICY_KEY", "DelayConfig", "atomic_torch_save", "atomic_write_bytes", "figure_png", "labelled_file",
     "atomic_write_json", "check_algorithm", "check_policy_covers", "delay_transforms", "evaluate", "load_policy",
     "make_env", "policy_history", "run_episodes", "save_policy", "summarize",
 ]

@@ -51,6 +51,17 @@ def atomic_torch_save(obj, path) -> None:
     atomic_write_bytes(path, buf.getvalue())
 
 
+def labelled_file(flag: str, spec: str) -> tuple[str, Path]:
+    """A ``LABEL=PATH`` command-line value naming an existing file; the label may itself
+    contain ``=`` (the last one separates the path)."""
+    label, sep, path = spec.rpartition("=")
+    if not sep or not label:
+        raise ValueError(f"{flag} {spec!r}: expected LABEL=PATH")
+    if not Path(path).is_file():
+        raise ValueError(f"{flag} {spec!r}: {path!r} is not a file")
+    return label, Path(path)
+
+
 def figure_png(fig, dpi: int = 110, **savefig_kwargs) -> bytes:
     """A matplotlib figure as PNG bytes (for :func:`atomic_write_bytes`); the figure is closed."""
     import io

@@ -201,6 +201,21 @@ def all_finite(value: torch.Tensor) -> bool:
     return bool(torch.isfinite(value).all())
 
 
+def check_action(who: str, key, action: torch.Tensor, expected) -> None:
+    """Refuses a policy action before a transform writes it into its state: a shape
+    other than ``expected`` (it is never broadcast) or a NaN / infinite value."""
+    if action.shape != tuple(expected):
+        raise ValueError(
+            f"{who}: the action {key!r} has shape {tuple(action.shape)}, but the env's action spec "
+            f"is {tuple(expected)}; it is not broadcast."
+        )
+    if not all_finite(action):
+        raise ValueError(
+            f"{who}: the action {key!r} holds NaN or infinite values; it is refused before it "
+            "enters the link's state (check the policy's output)."
+        )
+
+
 def counters_spec(batch_shape, device) -> Composite:
     spec = Composite(shape=batch_shape, device=device)
     for name in COUNTER_NAMES:

@@ -9,8 +9,8 @@ from torchrl.data import Bounded, Composite, Unbounded
 from ._channel import DelayChannel
 from ._common import (
     _EnvStatefulTransform,
-    all_finite,
     bool_spec,
+    check_action,
     check_order,
     counters_spec,
     int_spec,
@@ -249,7 +249,6 @@ class ActionDelay(_EnvStatefulTransform):
         high = high.unsqueeze(len(B)).to(torch.float64)
         return (low + u * (high - low)).to(like.dtype)
 
-    @torch.no_grad()
     def _reset(
         self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
     ) -> TensorDictBase:
@@ -310,17 +309,7 @@ class ActionDelay(_EnvStatefulTransform):
             raise self._not_ready()
         key = self.action_key
         action = tensordict.get(key)
-        expected = ch.slots[0][0].shape
-        if action.shape != expected:
-            raise ValueError(
-                f"ActionDelay: the action {key!r} has shape {tuple(action.shape)}, but the env's "
-                f"action spec is {tuple(expected)} (batch {tuple(ch.batch_shape)}); it is not broadcast."
-            )
-        if not all_finite(action):
-            raise ValueError(
-                f"ActionDelay: the action {key!r} holds NaN or infinite values; the link refuses "
-                "to send an undefined command to the robot (check the policy's output)."
-            )
+        check_action("ActionDelay", key, action, ch.slots[0][0].shape)
         ch.send([action])
         ch.deliver()
         applied = ch.held(0)
@@ -337,7 +326,6 @@ class ActionDelay(_EnvStatefulTransform):
         tensordict.set(key, applied)
         return tensordict
 
-    @torch.no_grad()
     def _step(
         self, tensordict: TensorDictBase, next_tensordict: TensorDictBase
     ) -> TensorDictBase:

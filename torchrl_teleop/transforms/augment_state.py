@@ -6,7 +6,7 @@ import torch
 from tensordict import TensorDictBase, unravel_key
 from torchrl.data import Composite, Unbounded
 
-from ._common import _EnvStatefulTransform, all_finite, bool_spec, feature_size, preceding_transforms
+from ._common import _EnvStatefulTransform, bool_spec, check_action, feature_size, preceding_transforms
 from ._jitter import check_int
 from ._state import LazyBuffers
 from .action_delay import ActionDelay
@@ -298,7 +298,6 @@ class AugmentState(_EnvStatefulTransform):
         st.meta = {"batch_shape": tuple(B), "hp": 0, "xp": 0, "got_action": False}
         st.refresh()
 
-    @torch.no_grad()
     def _reset(
         self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
     ) -> TensorDictBase:
@@ -357,17 +356,7 @@ class AugmentState(_EnvStatefulTransform):
         # The policy's own a_t: inverses run last-first, so no ActionDelay
         # before this transform has swapped it yet.
         a = tensordict.get(self.action_key)
-        expected = (*st.batch_shape, *self._action_shape)
-        if a.shape != expected:
-            raise ValueError(
-                f"AugmentState: the action {self.action_key!r} has shape {tuple(a.shape)}, but the "
-                f"env's action spec is {expected}; it is not broadcast."
-            )
-        if not all_finite(a):
-            raise ValueError(
-                f"AugmentState: the action {self.action_key!r} holds NaN or infinite values; it "
-                "refuses to put an undefined command into the history (check the policy's output)."
-            )
+        check_action("AugmentState", self.action_key, a, (*st.batch_shape, *self._action_shape))
         if K:
             hist = st._buffers["hist"]
             bd = len(st.batch_shape)
@@ -378,7 +367,6 @@ class AugmentState(_EnvStatefulTransform):
         meta["got_action"] = True
         return tensordict
 
-    @torch.no_grad()
     def _step(
         self, tensordict: TensorDictBase, next_tensordict: TensorDictBase
     ) -> TensorDictBase:

@@ -202,7 +202,6 @@ class _JointFailure(Transform):
     def _failed(self, tensordict: TensorDictBase, action: torch.Tensor) -> torch.Tensor:
         raise NotImplementedError
 
-    @torch.no_grad()
     def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = tensordict.get(self.action_key)
         failed = self._failed(tensordict, action) & self._joint_mask(action)
@@ -213,7 +212,6 @@ class _JointFailure(Transform):
             tensordict.set(self.failed_key, failed)
         return tensordict
 
-    @torch.no_grad()
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         if self.failed_key is not None:
             failed = tensordict.get(self.failed_key, None)
@@ -225,7 +223,6 @@ class _JointFailure(Transform):
     def _action_shape(self, td: TensorDictBase):
         return self.parent.full_action_spec[self.action_key].shape
 
-    @torch.no_grad()
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
         if self.failed_key is not None:
             shape = self._action_shape(tensordict_reset)
@@ -291,12 +288,10 @@ class PeriodicJointFailure(_ClockMixin, _JointFailure):
         clock = self._clock(tensordict)
         return (clock % self.period) < self.duration  # (*B, 1), broadcast over joints
 
-    @torch.no_grad()
     def _step(self, tensordict, next_tensordict):
         next_tensordict.set(self.clock_key, self._clock(tensordict) + 1)
         return super()._step(tensordict, next_tensordict)
 
-    @torch.no_grad()
     def _reset(self, tensordict, tensordict_reset):
         self._clock_reset(tensordict, tensordict_reset)
         return super()._reset(tensordict, tensordict_reset)
@@ -422,7 +417,6 @@ class ObservationNoise(Transform):
             return obs
         return obs + self.std * torch.randn_like(obs)
 
-    @torch.no_grad()
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
         # The first reading of an episode is as noisy as the others.
         return self._call(tensordict_reset)
@@ -497,7 +491,6 @@ class _LinkFaultTransform(LinkFault, Transform):
         super().set_container(container)
         self._attach(strict=False)
 
-    @torch.no_grad()
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
         self._attach(strict=True)
         return tensordict_reset

@@ -220,7 +220,6 @@ class ObservationDelay(_EnvStatefulTransform):
         if self.counters_key is not None:
             write_counters(td, self.counters_key, ch.counters())
 
-    @torch.no_grad()
     def _reset(
         self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
     ) -> TensorDictBase:
@@ -244,7 +243,6 @@ class ObservationDelay(_EnvStatefulTransform):
         self._write(tensordict_reset, received)
         return tensordict_reset
 
-    @torch.no_grad()
     def _step(
         self, tensordict: TensorDictBase, next_tensordict: TensorDictBase
     ) -> TensorDictBase:
