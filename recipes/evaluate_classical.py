@@ -302,20 +302,26 @@ def case_order() -> dict:
 
 
 def merge(args, command):
-    """Adds the rows of another result folder (``--from``) that ``--out`` lacks, in table order,
-    and rewrites classical.csv, classical.md and classical.png."""
+    """Adds the rows of another result folder (``--from``) that ``--out`` lacks (with
+    ``--replace``, its rows also replace those of ``--out`` for the same group, case and
+    controller), in table order, and rewrites classical.csv, classical.md and classical.png."""
     out, src = Path(args.out), Path(getattr(args, "from"))
-    rows = read_rows(out / "classical.csv")
-    have = {(r["group"], r["case"], r["controller"]) for r in rows}
-    new = [r for r in read_rows(src / "classical.csv") if (r["group"], r["case"], r["controller"]) not in have]
+    key = lambda r: (r["group"], r["case"], r["controller"])  # noqa: E731
+    rows = {key(r): r for r in read_rows(out / "classical.csv")}
+    taken = [r for r in read_rows(src / "classical.csv") if args.replace or key(r) not in rows]
+    rows.update({key(r): r for r in taken})
+    rows = list(rows.values())
     order, ctrl = case_order(), {c: i for i, c in enumerate((*CONTROLLERS, "bsac"))}
-    rows = [r for r in rows if r["group"] == "fig5"] + sorted(
-        [r for r in rows + new if r["group"] == "robustness"], key=lambda r: (order.get(r["case"], 1e9), ctrl[r["controller"]]))
+    order.update({s: i for i, s in enumerate(fig5_scenarios())})
+    rows = sorted(rows, key=lambda r: (r["group"] != "fig5", order.get(r["case"], 1e9), ctrl[r["controller"]]))
     for r in rows:
         for k in ("success_rate_stderr", "steps_std", "return_mean", "us_per_decision", "wall_s"):
             r[k] = float(r[k])
     tuning = json.loads((out / "tuning.json").read_text())
-    header = {"command": f"{args.command_of_out} ; then {args.command_of_from} ; merged by {command}",
+    # the merge's own command without the two commands it quotes (they lead the line)
+    merged_by = shlex.join(["python", "recipes/evaluate_classical.py", "merge", *(["--replace"] if args.replace else []),
+                            "--from", str(src), "--out", str(out)])
+    header = {"command": f"{args.command_of_out} ; then {args.command_of_from} ; merged by {merged_by}",
               "tune_command": tuning["command"], "gains": tuning["gains"], "commit": git_commit(),
               "date": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
               "wall_min": sum(r["wall_s"] for r in rows) / 60, "episodes": int(rows[0]["episodes"]), "seed": int(rows[0]["seed"])}
@@ -323,7 +329,7 @@ def merge(args, command):
     atomic_write_bytes(out / "classical.md", to_markdown(rows, header))
     atomic_write_bytes(out / "classical.png", to_png(rows, f"{header['episodes']} episodes per case, seed {header['seed']}; "
                                                            "gains from tuning.json"))
-    print(f"merged {len(new)} rows from {src} into {out} ({len(rows)} rows)")
+    print(f"merged {len(taken)} rows from {src} into {out} ({len(rows)} rows)")
 
 
 def committed_bsac():
@@ -443,6 +449,8 @@ def main(argv=None):
     mg.add_argument("--out", default="results/classical")
     mg.add_argument("--command-of-out", required=True, help="the evaluate command that made --out (for the header)")
     mg.add_argument("--command-of-from", required=True, help="the evaluate command that made --from")
+    mg.add_argument("--replace", action="store_true",
+                    help="rows of --from replace the rows of --out for the same group, case and controller")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     command = shlex.join(["python", "recipes/evaluate_classical.py", *(sys.argv[1:] if argv is None else argv)])
