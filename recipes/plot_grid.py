@@ -1,5 +1,5 @@
 """Fig. 5 and Fig. 6 from the grid's cells: training curves per scenario, success rates,
-training time, and a markdown table beside the paper's reading.
+training time, and a markdown table with our reading (computed from it) beside the paper's.
 
     python recipes/plot_grid.py                                  # results/grid -> results/grid/{fig5,fig6}.png, grid.{csv,md}
     python recipes/plot_grid.py --timing results/grid/training_time.json   # add the controlled timing to Fig. 6
@@ -83,11 +83,51 @@ def table(cells: list[dict]) -> tuple[str, str]:
     md.append("Success rate on 100 held-out episodes (seed 31337) of each cell's final policy (70k env steps): "
               "the mean over seeds in bold, each seed in brackets (seeds 0 / 1 / 2).")
     md.append("")
-    md.append("| algorithm | the paper's reading of Fig. 5 |")
-    md.append("| --- | --- |")
+    ours = reading(by)
+    md.append("| algorithm | the paper's reading of Fig. 5 | ours (computed from the table above) |")
+    md.append("| --- | --- | --- |")
     for a in [*ALGORITHMS, "sac"]:
-        md.append(f"| {LABEL[a]} | {PAPER[a]} |")
+        md.append(f"| {LABEL[a]} | {PAPER[a]} | {ours[a]} |")
+    md.append("")
+    md.append("Constant and random are means over the scenarios of that kind that have the algorithm; "
+              "'best' compares the means over seeds (a tie counts as best).")
     return out.getvalue(), "\n".join(md) + "\n"
+
+
+def reading(by: dict) -> dict[str, str]:
+    """Our reading of the table, one line per algorithm, in the terms of :data:`PAPER`.
+
+    ``by`` maps (scenario, algorithm) to its finished cells.
+    """
+    mean = {k: float(np.mean([c["success"] for c in cs])) for k, cs in by.items() if cs}
+    sac = mean.get(("none", "sac"))
+    out = {}
+    for a in ALGORITHMS:
+        have = [sc for sc in SCENARIOS if (sc, a) in mean]
+        if not have:
+            out[a] = "no finished cell yet"
+            continue
+        vals = [mean[sc, a] for sc in have]
+        kinds = []
+        for kind, name in (("c", "constant"), ("r", "random")):
+            v = [mean[sc, a] for sc in have if sc.startswith(kind)]
+            if v:
+                kinds.append(f"{name} {np.mean(v):.2f}")
+        parts = [", ".join(kinds) + f"; range {min(vals):.2f}-{max(vals):.2f}"]
+        if max(vals) < 0.1:
+            parts.insert(0, "fails to learn")
+        full = [sc for sc in have if all((sc, b) in mean for b in ALGORITHMS)]
+        if full:
+            best = [sc for sc in full if mean[sc, a] >= max(mean[sc, b] for b in ALGORITHMS)]
+            lost = [f"{sc}: {LABEL[max(ALGORITHMS, key=lambda b: mean[sc, b])]}" for sc in full if sc not in best]
+            which = f" (not {', '.join(lost)})" if lost and len(best) > len(full) / 2 else f" ({', '.join(best)})" if best and lost else ""
+            parts.append(f"best in {len(best)} of {len(full)} scenarios{which}")
+        if sac is not None and a == "bsac":
+            parts.append(f"at or above delay-free SAC in {sum(v >= sac for v in vals)} of {len(vals)}")
+        out[a] = "; ".join(parts)
+    cs = by.get(("none", "sac"), [])
+    out["sac"] = f"{sac:.2f} ({len(cs)} seed{'s' if len(cs) > 1 else ''})" if sac is not None else "no finished cell yet"
+    return out
 
 
 def _save(fig, path: Path):
