@@ -110,3 +110,21 @@ def test_status_lists_cells_in_grid_order_and_the_files_to_commit(tmp_path, caps
     mod.main(["--root", str(root), "--seeds", "0", "--scenarios", "c-2", "--algorithms", "bsac", "sacas", "--finished"])
     files = capsys.readouterr().out.split()
     assert sorted(Path(f).name for f in files) == ["eval.json", "metrics.csv", "policy.pt"]
+
+
+def test_status_estimates_from_the_cells_finished_last(tmp_path, capsys):
+    mod = _status()
+    root = tmp_path / "grid"
+    for i, (a, wall) in enumerate((("sacas", 600.0), ("bsac", 1800.0))):  # sacas finished first
+        ev = root / "c-2" / f"{a}-s0" / "eval.json"
+        ev.parent.mkdir(parents=True)
+        ev.write_text(json.dumps({"wall_s": wall}))
+        os.utime(ev, (1_000_000 + i, 1_000_000 + i))
+    args = ["--root", str(root), "--seeds", "0", "--scenarios", "c-2", "--algorithms", "bsac", "sacas"]
+    assert mod.main(args)["per_cell_s"] == pytest.approx(1200.0)  # both: the default takes the last 6
+    st = mod.main([*args, "--recent", "1"])
+    assert st["per_cell_s"] == pytest.approx(1800.0) and "(the last 1 finished)" in capsys.readouterr().out
+    # left: SAC's 70k frames, one cell at 1800 s, 2 side by side
+    assert st["left_s"] == pytest.approx(900.0)
+    with pytest.raises(SystemExit, match="--recent"):
+        mod.main([*args, "--recent", "0"])
