@@ -114,6 +114,10 @@ def reading(by: dict) -> dict[str, str]:
             if v:
                 kinds.append(f"{name} {np.mean(v):.2f}")
         parts = [", ".join(kinds) + f"; range {min(vals):.2f}-{max(vals):.2f}"]
+        trend = [f"{k}-2 to {k}-8: {mean[f'{k}-2', a]:.2f} to {mean[f'{k}-8', a]:.2f}" for k in "cr"
+                 if (f"{k}-2", a) in mean and (f"{k}-8", a) in mean]
+        if trend:
+            parts.append(", ".join(trend))
         if max(vals) < 0.1:
             parts.insert(0, "fails to learn")
         full = [sc for sc in have if all((sc, b) in mean for b in ALGORITHMS)]

@@ -52,9 +52,20 @@ def test_table_means_over_seeds_and_our_reading(grid):
                             "at or above delay-free SAC in 1 of 3")
     assert ours["SACAS"] == "constant 0.50, random 0.80; range 0.50-0.80; best in 1 of 2 scenarios (r-2)"
     assert ours["Mapping"].startswith("constant 0.40, random 0.05") and "best in 0 of 2" in ours["Mapping"]
+    assert "-2 to " not in ours["Mapping"]  # no trend: neither kind has both d = 2 and d = 8
     assert ours["SAC (delay-free)"] == "0.80 (1 seed)"
     for png in ("fig5.png", "fig6.png"):
         assert (grid / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_reading_gives_the_trend_from_the_shortest_to_the_longest_delay(tmp_path):
+    root = tmp_path / "grid"
+    for sc, r in (("c-2", 0.9), ("c-8", 0.6), ("r-2", 0.8), ("r-4", 0.7)):
+        _cell(root, sc, "bsac", 0, r)
+    by = {}
+    for c in pg.load_cells(root):
+        by.setdefault((c["scenario"], c["algorithm"]), []).append(c)
+    assert pg.reading(by)["bsac"] == "constant 0.75, random 0.75; range 0.60-0.90; c-2 to c-8: 0.90 to 0.60"
 
 
 def test_an_algorithm_that_never_learns_is_read_as_failing(tmp_path):
