@@ -301,7 +301,7 @@ def case_order() -> dict:
     return order
 
 
-def merge(args, command):
+def merge(args):
     """Adds the rows of another result folder (``--from``) that ``--out`` lacks (with
     ``--replace``, its rows also replace those of ``--out`` for the same group, case and
     controller), in table order, and rewrites classical.csv, classical.md and classical.png."""
@@ -459,7 +459,7 @@ def main(argv=None):
         atomic_write_bytes(out / "classical.png", to_png(read_rows(out / "classical.csv"), args.title))
         return
     if args.stage == "merge":
-        merge(args, command)
+        merge(args)
         return
     if args.stage == "tune":
         if args.episodes_per_seed < 1:

@@ -53,11 +53,17 @@ def load_cells(root: Path) -> list[dict]:
     return cells
 
 
-def table(cells: list[dict]) -> tuple[str, str]:
-    """(CSV, markdown) of the success rates: mean over seeds and each seed."""
+def by_cell(cells: list[dict]) -> dict:
+    """(scenario, algorithm) -> its finished cells (one per seed)."""
     by = {}
     for c in cells:
         by.setdefault((c["scenario"], c["algorithm"]), []).append(c)
+    return by
+
+
+def table(cells: list[dict]) -> tuple[str, str]:
+    """(CSV, markdown) of the success rates: mean over seeds and each seed."""
+    by = by_cell(cells)
     out = io.StringIO()
     w = csv.writer(out)
     w.writerow(["scenario", "algorithm", "seeds", "success_mean", "success_per_seed", "steps_mean", "wall_min_mean"])
@@ -124,7 +130,9 @@ def reading(by: dict) -> dict[str, str]:
         if full:
             best = [sc for sc in full if mean[sc, a] >= max(mean[sc, b] for b in ALGORITHMS)]
             lost = [f"{sc}: {LABEL[max(ALGORITHMS, key=lambda b: mean[sc, b])]}" for sc in full if sc not in best]
-            which = f" (not {', '.join(lost)})" if lost and len(best) > len(full) / 2 else f" ({', '.join(best)})" if best and lost else ""
+            which = ""  # name the shorter list: where it lost, or where it won
+            if lost:
+                which = f" (not {', '.join(lost)})" if len(best) > len(full) / 2 else f" ({', '.join(best)})" if best else ""
             parts.append(f"best in {len(best)} of {len(full)} scenarios{which}")
         if sac is not None and a == "bsac":
             parts.append(f"at or above delay-free SAC in {sum(v >= sac for v in vals)} of {len(vals)}")

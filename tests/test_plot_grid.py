@@ -62,10 +62,7 @@ def test_reading_gives_the_trend_from_the_shortest_to_the_longest_delay(tmp_path
     root = tmp_path / "grid"
     for sc, r in (("c-2", 0.9), ("c-8", 0.6), ("r-2", 0.8), ("r-4", 0.7)):
         _cell(root, sc, "bsac", 0, r)
-    by = {}
-    for c in pg.load_cells(root):
-        by.setdefault((c["scenario"], c["algorithm"]), []).append(c)
-    assert pg.reading(by)["bsac"] == "constant 0.75, random 0.75; range 0.60-0.90; c-2 to c-8: 0.90 to 0.60"
+    assert pg.reading(pg.by_cell(pg.load_cells(root)))["bsac"] == "constant 0.75, random 0.75; range 0.60-0.90; c-2 to c-8: 0.90 to 0.60"
 
 
 def test_an_algorithm_that_never_learns_is_read_as_failing(tmp_path):
