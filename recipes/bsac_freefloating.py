@@ -527,7 +527,9 @@ def train(cfg: DictConfig, out: Path, resume: bool) -> dict:
     # agent's side of the link, where the reward arrives).
     # env.randomize_faults: the training robots (not the evaluations) draw weak actuators and
     # periodic joint failures at every reset, from a generator that moves on with env_seed.
-    robot_faults = (FaultRandomization(seed=env_seed),) if cfg.env.randomize_faults else ()
+    # env.randomize_friction adds unmodelled joint friction to those draws (half the robots).
+    friction = {"friction_prob": 0.5} if cfg.env.get("randomize_friction", False) else {}
+    robot_faults = (FaultRandomization(seed=env_seed, **friction),) if cfg.env.randomize_faults else ()
     env = make_env(algorithm, delay, num_envs=num_envs, seed=env_seed, env_kwargs=env_kwargs,
                    transforms_before=robot_faults, transforms_after=(RewardSum(), StepCounter()),
                    env_name=env_name, env_id=env_id)

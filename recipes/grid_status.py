@@ -23,6 +23,7 @@ from pathlib import Path
 from omegaconf import OmegaConf
 
 from torchrl_teleop.run_folder import folder_state, read_json
+from torchrl_teleop.train_config import fault_label
 
 RECIPES = Path(__file__).resolve().parent
 COMMIT_FILES = ("config.yaml", "metrics.csv", "train_metrics.csv", "eval.json")
@@ -44,8 +45,10 @@ def grid_config(grid: str = "fig5") -> dict:
         return default if v is None else [x.strip() for x in str(v).split(",") if x.strip()]
 
     algorithms = listed("algorithm", ["bsac"])
-    if OmegaConf.select(cfg, "env.randomize_faults"):  # their run folders are <algorithm>-dr-s<seed> (train_config.run_dir)
-        algorithms = [f"{a}-dr" for a in algorithms]
+    # a domain-randomised grid's run folders are <algorithm>-dr[f]-s<seed> (train_config.run_dir)
+    suffix = fault_label(bool(OmegaConf.select(cfg, "env.randomize_faults")),
+                         bool(OmegaConf.select(cfg, "env.randomize_friction")))
+    algorithms = [f"{a}{suffix}" for a in algorithms]
     launcher = OmegaConf.load(RECIPES / "hydra" / "launcher" / "local.yaml")
     return {"name": path.stem, "path": path, "seeds": [int(x) for x in listed("seed", ["0"])],
             "scenarios": listed("delay", ["c-6"]), "algorithms": [a for a in algorithms if a != "sac"],

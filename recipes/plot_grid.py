@@ -38,9 +38,9 @@ FIG5 = grid_config("fig5")
 SCENARIOS = FIG5["scenarios"]
 ALGORITHMS = FIG5["algorithms"]
 LABEL = {"bsac": "BSAC", "sacas": "SACAS", "mapping": "Mapping", "sac": "SAC (delay-free)", "adsac": "AD-SAC",
-         "vdpo": "VDPO", "bsac-dr": "BSAC, fault randomisation"}
+         "vdpo": "VDPO", "bsac-dr": "BSAC, fault randomisation", "bsac-drf": "BSAC, faults + friction randomised"}
 COLOR = {"bsac": "tab:red", "sacas": "tab:blue", "mapping": "tab:green", "sac": "black", "adsac": "tab:orange",
-         "vdpo": "tab:purple", "bsac-dr": "tab:brown"}
+         "vdpo": "tab:purple", "bsac-dr": "tab:brown", "bsac-drf": "tab:pink"}
 #: The paper's reading of Fig. 5 (its text gives no numbers per cell).
 PAPER = {
     "bsac": "near delay-free, best in every scenario; small drop under random delay",

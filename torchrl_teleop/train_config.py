@@ -61,6 +61,7 @@ class EnvSection:
     c_obs: float = -1.0  # collision penalty per contact step (Eq. 9), with obstacles only
     terminate_on_collision: bool = False  # with obstacles: the first contact ends the episode
     randomize_faults: bool = False  # training robots draw weak actuators and joint failures (envs.FaultRandomization); run folder <algorithm>-dr
+    randomize_friction: bool = False  # with randomize_faults: also unmodelled joint friction (FaultRandomization.friction_prob=0.5); run folder <algorithm>-drf
 
 
 @dataclass
@@ -277,7 +278,7 @@ def validate(cfg: DictConfig) -> DictConfig:
 
 
 #: EnvSection's FreeFloating fields that a Gymnasium or dm_control env refuses when set.
-FREEFLOATING_ONLY = ("obstacles", "terminate_on_collision", "randomize_faults")
+FREEFLOATING_ONLY = ("obstacles", "terminate_on_collision", "randomize_faults", "randomize_friction")
 
 
 def check_env_section(cfg: DictConfig) -> None:
@@ -334,6 +335,20 @@ def scenario_name(cfg: DictConfig) -> str:
     return f"d{d.total}-o{obs}-jo{d.obs_jitter}-ja{d.action_jitter}{init}{tail}"
 
 
+def fault_label(randomize_faults: bool, randomize_friction: bool = False) -> str:
+    """The run-folder suffix of a domain-randomised training (a run of its own):
+    ``""``, ``"-dr"`` (``env.randomize_faults``) or ``"-drf"`` (with ``env.randomize_friction``).
+
+    Examples:
+        >>> fault_label(True), fault_label(True, True), fault_label(False)
+        ('-dr', '-drf', '')
+    """
+    if randomize_friction and not randomize_faults:
+        raise ValueError("env.randomize_friction=true needs env.randomize_faults=true (friction is drawn by the "
+                         "same FaultRandomization); set both, or neither")
+    return ("-drf" if randomize_friction else "-dr") if randomize_faults else ""
+
+
 def run_dir(cfg: DictConfig) -> Path:
     """The run folder: ``run.resume``, else ``run.out_dir``, else the grid layout
     ``<run.root>/<scenario>/<algorithm>-s<seed>`` when ``run.root`` is set, else
@@ -344,7 +359,7 @@ def run_dir(cfg: DictConfig) -> Path:
         return Path(cfg.run.resume)
     if cfg.run.out_dir:
         return Path(cfg.run.out_dir)
-    label = cfg.algorithm + ("-dr" if cfg.env.randomize_faults else "")  # domain randomisation: a run of its own
+    label = cfg.algorithm + fault_label(cfg.env.randomize_faults, cfg.env.get("randomize_friction", False))
     if cfg.run.root:
         return Path(cfg.run.root) / env_dir(cfg) / scenario_name(cfg) / f"{label}-s{cfg.seed}"
     name = scenario_name(cfg)

@@ -466,7 +466,12 @@ class FaultRandomization(_ClockMixin, _JointFailure):
       joint sets ``joint_sets`` (default: joint 1, 2, 3 or all three, equally
       likely) applies zero torque during the first ``T1`` of every ``period`` steps
       (as :class:`~torchrl_teleop.transforms.PeriodicJointFailure`), ``T1`` uniform
-      in ``failure_durations`` (inclusive).
+      in ``failure_durations`` (inclusive);
+    - **joint friction** (off by default): with probability ``friction_prob``, each
+      joint gets dry friction uniform in ``frictionloss_range`` (N m) and viscous
+      damping uniform in ``damping_range`` (N m s/rad) on top of its nominal values
+      (as :class:`JointFriction`). With ``friction_prob=0`` nothing is drawn for it,
+      so the other draws are the same as without the option.
 
     A policy trained under it (``env.randomize_faults=true`` in the recipe) meets,
     episode after episode, robots whose motion the nominal model does not predict.
@@ -484,6 +489,9 @@ class FaultRandomization(_ClockMixin, _JointFailure):
         period (int): ``T0``, >= 1. Default 20.
         joint_sets (sequence of sequences of int, optional): the sets that can fail
             (0-based joints). Default: ``((0,), (1,), (2,), (0, 1, 2))``.
+        friction_prob (float): probability of added joint friction, in [0, 1]. Default 0.
+        frictionloss_range (tuple of float): dry friction's range, ``0 <= low <= high``. Default (0.0, 0.15).
+        damping_range (tuple of float): viscous damping's range, ``0 <= low <= high``. Default (0.0, 0.75).
         seed (int, optional): the generator's seed.
 
     Examples:
@@ -494,10 +502,15 @@ class FaultRandomization(_ClockMixin, _JointFailure):
         >>> gears = [m.actuator_gear[:, 0] for m in env.base_env.sim.models]
         >>> all(((0.5 <= g) & (g <= 1.0)).all() for g in gears), td["next", "joint_failed"].shape
         (True, torch.Size([4, 3, 3]))
+        >>> env = TransformedEnv(FreeFloatingEnv(num_envs=2, seed=0), FaultRandomization(friction_prob=1.0, seed=0))
+        >>> _ = env.reset()
+        >>> all((m.dof_frictionloss[-3:] <= 0.15).all() and (m.dof_damping[-3:] > 0).all() for m in env.base_env.sim.models)
+        True
     """
 
     def __init__(self, weak_prob: float = 0.5, weak_range=(0.5, 1.0), failure_prob: float = 0.5,
                  failure_durations=(5, 15), period: int = 20, joint_sets=None, seed: int | None = None, *,
+                 friction_prob: float = 0.0, frictionloss_range=(0.0, 0.15), damping_range=(0.0, 0.75),
                  action_key="action", clock_key="fault_clock", failed_key="joint_failed"):
         super().__init__(None, action_key=action_key, failed_key=failed_key)
         self.weak_prob = _check_float("weak_prob", weak_prob, 0.0, 1.0)
@@ -516,10 +529,14 @@ class FaultRandomization(_ClockMixin, _JointFailure):
         if isinstance(sets, (str, bytes)) or not hasattr(sets, "__len__") or len(sets) == 0:
             raise ValueError(f"joint_sets={joint_sets!r} must be a non-empty sequence of joint sets")
         self.joint_sets = tuple(_check_joints(s) for s in sets)
+        self.friction_prob = _check_float("friction_prob", friction_prob, 0.0, 1.0)
+        self.frictionloss_range = self._range("frictionloss_range", frictionloss_range)
+        self.damping_range = self._range("damping_range", damping_range)
         self.seed = seed
         self.rng = np.random.default_rng(seed)
         self.clock_key = unravel_key(clock_key)
         self._nominal_gear: dict[int, np.ndarray] = {}  # per model: its actuators' nominal gear
+        self._nominal_friction: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # per model: dof frictionloss, damping
         self.gains = self.fail_mask = self.durations = None  # (N, n_joints), (N, n_joints) bool, (N, 1)
 
     @staticmethod
@@ -528,10 +545,22 @@ class FaultRandomization(_ClockMixin, _JointFailure):
             raise ValueError(f"{name}={value!r} must be a pair (low, high)")
         return value
 
+    @classmethod
+    def _range(cls, name, value):
+        lo, hi = cls._pair(name, value)
+        try:
+            lo, hi = float(lo), float(hi)
+        except (TypeError, ValueError):
+            raise ValueError(f"{name}={value!r} must be a pair of numbers (low, high)") from None
+        if not (0.0 <= lo <= hi < float("inf")):
+            raise ValueError(f"{name}={value!r} must be (low, high) with 0 <= low <= high, finite")
+        return (lo, hi)
+
     def clone(self):
         out = super().clone()
         out.rng = np.random.default_rng(self.seed)
         out._nominal_gear = {}
+        out._nominal_friction = {}
         out.gains = out.fail_mask = out.durations = None
         return out
 
@@ -562,6 +591,16 @@ class FaultRandomization(_ClockMixin, _JointFailure):
             joints = _joint_ids(model, n_joints)
             for a in range(model.nu):
                 model.actuator_gear[a, 0] = nominal[a] * self.gains[i, joints.index(int(model.actuator_trnid[a, 0]))]
+            if self.friction_prob > 0:  # drawn only when asked: the other draws stay those of friction_prob=0
+                base = self._nominal_friction.get(id(model))
+                if base is None:
+                    base = self._nominal_friction[id(model)] = (model.dof_frictionloss.copy(), model.dof_damping.copy())
+                dofs = [int(model.jnt_dofadr[j]) for j in joints]
+                model.dof_frictionloss[:] = base[0]
+                model.dof_damping[:] = base[1]
+                if rng.random() < self.friction_prob:
+                    model.dof_frictionloss[dofs] += rng.uniform(*self.frictionloss_range, n_joints)
+                    model.dof_damping[dofs] += rng.uniform(*self.damping_range, n_joints)
 
     def _failed(self, tensordict, action):
         clock = self._clock(tensordict)
@@ -589,4 +628,5 @@ class FaultRandomization(_ClockMixin, _JointFailure):
     def __repr__(self) -> str:
         return (f"{type(self).__name__}(weak_prob={self.weak_prob}, weak_range={self.weak_range}, "
                 f"failure_prob={self.failure_prob}, failure_durations={self.failure_durations}, period={self.period}, "
-                f"joint_sets={self.joint_sets}, seed={self.seed})")
+                f"joint_sets={self.joint_sets}, friction_prob={self.friction_prob}, "
+                f"frictionloss_range={self.frictionloss_range}, damping_range={self.damping_range}, seed={self.seed})")
