@@ -19,7 +19,7 @@ import torch
 from torchrl_teleop.link import LinkConfig, run_live
 from torchrl_teleop.link.inprocess import in_process_env
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_live_episode_applies_the_in_process_commands():

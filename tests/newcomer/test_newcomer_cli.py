@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 from _recipes import load_recipe
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 HYDRA_APPS = {"bsac_freefloating"}
 OTHERS = {"teleop_live", "evaluate_long_delay"}  # not covered here: the live link's and the long-delay study's scripts
 SCRIPTS = sorted(p.stem for p in (ROOT / "recipes").glob("*.py") if p.stem not in HYDRA_APPS | OTHERS)

@@ -16,7 +16,7 @@ from torchrl_teleop.experiment import DelayConfig, make_env
 from torchrl_teleop.gym_wrappers import DelayWrapper
 from torchrl_teleop.transforms import ObservationNoise
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 NAMES = ["bsac_d6", "bsac_d6_obstacle_avoidance", "bsac_d6_obstacles", "mapping_d6", "sac_d6", "sacas_d6"]
 
 
@@ -148,7 +148,7 @@ def test_model_card_matches_the_file(policies, name):
 def test_model_card_numbers_are_measured(name):
     """Every decimal number a card states appears in the results documents."""
     _, body = _front_matter(pretrained.card(name))
-    # The training command is generated from the run's stored config (tests/test_docs_commands.py).
+    # The training command is generated from the run's stored config (tests/docs/test_docs_commands.py).
     body = re.sub(r"<!-- training-command -->.*?<!-- /training-command -->", "", body, flags=re.S)
     sources = "\n".join((ROOT / s).read_text() for s in SOURCES)
     known = set(re.findall(r"\d+\.\d+", sources))

@@ -12,7 +12,7 @@ from _recipes import load_recipe
 
 from torchrl_teleop.train_config import compose_config, run_dir, validate
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module")

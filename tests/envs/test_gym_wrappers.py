@@ -17,7 +17,7 @@ from torchrl_teleop.experiment import DelayConfig, load_policy
 from torchrl_teleop.gym_wrappers import DelayWrapper
 from torchrl_teleop.transforms import ActionDelay, AugmentState, ObservationDelay
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 STEPS = 40
 
 

@@ -16,7 +16,7 @@ import pytest
 import yaml
 from _recipes import load_recipe
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 DOCS = sorted({ROOT / "README.md", ROOT / "CONTRIBUTING.md", *ROOT.glob("docs/*.md"), *ROOT.glob("results/*.md"),
                *ROOT.glob("results/*/README.md"),
                *ROOT.glob("results/model_cards/*.md"), *ROOT.glob("recipes/grid/*.yaml"), *ROOT.glob("recipes/preset/*.yaml"),

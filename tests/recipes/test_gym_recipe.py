@@ -22,7 +22,7 @@ from torchrl_teleop.policies import load_policy, policy_env
 from torchrl_teleop.train_config import compose_config, run_dir, validate
 from torchrl_teleop.transforms import ActionDelay, AugmentState, ObservationDelay
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 SMALL = ["env.num_envs=2", "collector.frames_per_batch=50", "collector.init_random_frames=150", "optim.batch_size=32",
          "network.hidden=32", "eval.every=100", "eval.episodes=2", "eval.final_episodes=2", "run.checkpoint_every=100",
          "buffer.size=1000", "logger.train_every=100"]

@@ -7,7 +7,7 @@ import pytest
 
 from torchrl_teleop.link import Direction, LinkConfig, in_process_transforms, load_trace
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))
+sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "recipes"))
 import teleop_live  # noqa: E402
 
 

@@ -665,7 +665,7 @@ def test_robustness_recipe_smoke(tmp_path, monkeypatch):
     policy = tmp_path / "policy.pt"
     save_policy(policy, actor, algorithm="bsac", delay=delay, hidden=(8,), in_dim=in_dim)
 
-    path = Path(__file__).resolve().parents[1] / "recipes" / "evaluate_robustness.py"
+    path = Path(__file__).resolve().parents[2] / "recipes" / "evaluate_robustness.py"
     spec = importlib.util.spec_from_file_location("evaluate_robustness", path)
     recipe = importlib.util.module_from_spec(spec)
     monkeypatch.setitem(sys.modules, spec.name, recipe)  # its dataclasses look themselves up there

@@ -11,7 +11,7 @@ from torchrl_teleop import pretrained
 from torchrl_teleop.transforms import BaseMass, CommInterruption, ObservationNoise, PacketLoss, PeriodicJointFailure
 from _recipes import load_recipe
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 FAST = ["--steps", "6", "--every", "3", "--size", "48"]
 
 

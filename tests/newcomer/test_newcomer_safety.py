@@ -12,7 +12,7 @@ import torch
 from _recipes import load_recipe
 from test_newcomer_cli import SCRIPTS, _actions, parser_of
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 UNSAFE = re.compile(r"weights_only\s*=\s*" + "False")
 
 

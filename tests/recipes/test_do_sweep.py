@@ -10,7 +10,7 @@ from torchrl_teleop.experiment import POLICY_KEY, DelayConfig, evaluate, load_po
 from torchrl_teleop.modules import make_actor
 from _recipes import load_recipe
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def _sweep():

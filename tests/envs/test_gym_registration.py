@@ -16,7 +16,7 @@ from gymnasium.utils.env_checker import check_env
 from torchrl_teleop.envs import FreeFloatingEnv, FreeFloatingGymEnv
 from torchrl_teleop.envs.gym import ENV_ARGS
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 MODULE_ID = "torchrl_teleop.envs:FreeFloating-v0"
 
 

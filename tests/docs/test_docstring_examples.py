@@ -1,5 +1,5 @@
 """The runnable examples in the docstrings of every module of the package run
-and print what they say (the CI's doctest run: ``pytest tests/test_docstring_examples.py``)."""
+and print what they say (the CI's doctest run: ``pytest tests/docs/test_docstring_examples.py``)."""
 
 import doctest
 import importlib

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 from _recipes import load_recipe
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 RECIPE = ROOT / "recipes" / "bsac_freefloating.py"
 TINY = ["env.num_envs=2", "collector.frames_per_batch=50", "collector.init_random_frames=100",
         "optim.batch_size=32", "network.hidden=32", "eval.every=150", "eval.episodes=2", "eval.final_episodes=2",
