@@ -1,17 +1,15 @@
-"""Envs, factories and a reference delay model shared by the delay-transform tests.
+"""Envs, the delay stack and a reference delay model shared by the delay-transform tests.
 
-Module-level functions so that ParallelEnv (spawn) can pickle the factories.
+Module-level functions so that ParallelEnv (spawn) can pickle the factories (the env layouts
+themselves are in _transform_base.py).
 """
 
 from __future__ import annotations
 
-import functools
-
 import torch
 from tensordict import TensorDict
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
-from torchrl.envs import Compose, EnvBase, TransformedEnv
-from torchrl.testing.mocking_classes import ContinuousActionVecMockEnv
+from torchrl.envs import Compose, EnvBase
 
 from torchrl_teleop.transforms import ActionDelay, AugmentState, ObservationDelay
 
@@ -112,37 +110,12 @@ class LinearEnv(EnvBase):
 
 
 # ------------------------------------------------------------------ factories
-def mock_env():
-    return ContinuousActionVecMockEnv()
-
-
-def transformed_mock_env(transform_factory):
-    return TransformedEnv(ContinuousActionVecMockEnv(), transform_factory())
-
-
 def delay_stack(d_o=2, xi_o=1, d_a=1, xi_a=1, initial="zeros", history=None):
     return Compose(
         ObservationDelay(d_o, jitter=xi_o),
         ActionDelay(d_a, jitter=xi_a, initial=initial),
         AugmentState(history),
     )
-
-
-def observation_delay_factory():
-    return ObservationDelay(2, jitter=1)
-
-
-def action_delay_factory():
-    return ActionDelay(2, jitter=1, initial="random")
-
-
-def stack_factory():
-    return delay_stack()
-
-
-def make_transformed(transform_factory):
-    """A picklable factory of a mock env with the given transform."""
-    return functools.partial(transformed_mock_env, transform_factory)
 
 
 # -------------------------------------------------------- reference delay model

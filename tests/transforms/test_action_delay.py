@@ -2,21 +2,18 @@
 
 from __future__ import annotations
 
+import functools
+
 import pytest
 import torch
 from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, ReplayBuffer, Unbounded
-from torchrl.envs import Compose, ParallelEnv, SerialEnv, TransformedEnv
-from torchrl.envs.utils import check_env_specs, step_mdp
+from torchrl.envs import Compose, TransformedEnv
+from torchrl.envs.utils import step_mdp
 from torchrl.testing.mocking_classes import ContinuousActionVecMockEnv
 
-from _delay_utils import (
-    StepIndexEnv,
-    action_delay_factory,
-    make_transformed,
-    mock_env,
-    reference_uplink,
-)
+from _delay_utils import StepIndexEnv, reference_uplink
+from _transform_base import Case, TransformBase
 from torchrl_teleop.transforms import ActionDelay, AugmentState, ReplayJitter
 
 
@@ -25,38 +22,24 @@ def step_policy(td):
     return td.set("action", td["observation"] + 100.0)
 
 
-class TestActionDelayMatrix:
-    def test_single_trans_env_check(self):
-        env = TransformedEnv(ContinuousActionVecMockEnv(), ActionDelay(2, jitter=1, initial="random"))
-        check_env_specs(env)
+class TestActionDelayMatrix(TransformBase):
+    IN_EACH_ENV = Case(functools.partial(ActionDelay, 2, jitter=1, initial="random"))
+    CASES = {
+        "single": IN_EACH_ENV,
+        "serial": IN_EACH_ENV,
+        "parallel": IN_EACH_ENV,
+        "trans_serial": Case(functools.partial(ActionDelay, 1, jitter=2)),
+        "trans_parallel": Case(functools.partial(ActionDelay, 2)),
+    }
+    ROLLOUT = {"parallel": 5, "trans_parallel": 5}
 
-    def test_serial_trans_env_check(self):
-        env = SerialEnv(2, make_transformed(action_delay_factory))
-        check_env_specs(env)
+    def check_parallel(self, env, td):
+        lag = td["next", "applied_lag"]
+        assert ((lag >= 2) & (lag <= 3)).all()
 
-    def test_parallel_trans_env_check(self):
-        env = ParallelEnv(2, make_transformed(action_delay_factory))
-        try:
-            check_env_specs(env)
-            td = env.rollout(5)
-            lag = td["next", "applied_lag"]
-            assert ((lag >= 2) & (lag <= 3)).all()
-        finally:
-            env.close()
-
-    def test_trans_serial_env_check(self):
-        env = TransformedEnv(SerialEnv(2, mock_env), ActionDelay(1, jitter=2))
-        check_env_specs(env)
-
-    def test_trans_parallel_env_check(self):
-        env = TransformedEnv(ParallelEnv(2, mock_env), ActionDelay(2))
-        try:
-            check_env_specs(env)
-            td = env.rollout(5)
-            assert torch.equal(td["next", "applied_action"][:, 2:], td["action"][:, :3])
-            assert (td["next", "applied_action"][:, :2] == 0).all()
-        finally:
-            env.close()
+    def check_trans_parallel(self, env, td):
+        assert torch.equal(td["next", "applied_action"][:, 2:], td["action"][:, :3])
+        assert (td["next", "applied_action"][:, :2] == 0).all()
 
     def test_transform_no_env(self):
         t = ActionDelay(1)

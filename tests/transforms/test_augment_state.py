@@ -2,15 +2,16 @@
 
 from __future__ import annotations
 
+import functools
+
 import pytest
 import torch
 from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, ReplayBuffer
-from torchrl.envs import Compose, ParallelEnv, SerialEnv, TransformedEnv
-from torchrl.envs.utils import check_env_specs
-from torchrl.testing.mocking_classes import ContinuousActionVecMockEnv
+from torchrl.envs import Compose, TransformedEnv
 
-from _delay_utils import StepIndexEnv, delay_stack, make_transformed, mock_env, stack_factory
+from _delay_utils import StepIndexEnv, delay_stack
+from _transform_base import Case, TransformBase
 from torchrl_teleop.transforms import ActionDelay, AugmentState, ObservationDelay
 
 
@@ -18,41 +19,29 @@ def step_policy(td):
     return td.set("action", td["belief"] + 100.0 if "belief" in td.keys() else td["observation"] + 100.0)
 
 
-class TestAugmentStateMatrix:
-    def test_single_trans_env_check(self):
-        env = TransformedEnv(ContinuousActionVecMockEnv(), delay_stack())
-        check_env_specs(env)
+class TestAugmentStateMatrix(TransformBase):
+    IN_EACH_ENV = Case(delay_stack)
+    CASES = {
+        "single": IN_EACH_ENV,
+        "serial": IN_EACH_ENV,
+        "parallel": IN_EACH_ENV,
+        "trans_serial": Case(functools.partial(delay_stack, 1, 0, 1, 0)),
+        "trans_parallel": Case(functools.partial(delay_stack, 1, 1, 2, 0)),
+    }
+    ROLLOUT = {"parallel": 6, "trans_parallel": 5}
+
+    def check_single(self, env, td):
         assert env.transform[-1].history == 2 + 1 + 1 + 1
 
-    def test_serial_trans_env_check(self):
-        env = SerialEnv(2, make_transformed(stack_factory))
-        check_env_specs(env)
+    def check_parallel(self, env, td):
+        valid = td["next", "applied_valid"].squeeze(-1)
+        lag = td["next", "applied_lag"].squeeze(-1)
+        # the decision state of a valid row is the augmented state of row t - lag
+        for b, t in valid.nonzero().tolist():
+            assert torch.equal(td["next", "decision_augmented"][b, t], td["augmented"][b, t - lag[b, t]])
 
-    def test_parallel_trans_env_check(self):
-        env = ParallelEnv(2, make_transformed(stack_factory))
-        try:
-            check_env_specs(env)
-            td = env.rollout(6)
-            valid = td["next", "applied_valid"].squeeze(-1)
-            lag = td["next", "applied_lag"].squeeze(-1)
-            # the decision state of a valid row is the augmented state of row t - lag
-            for b, t in valid.nonzero().tolist():
-                assert torch.equal(td["next", "decision_augmented"][b, t], td["augmented"][b, t - lag[b, t]])
-        finally:
-            env.close()
-
-    def test_trans_serial_env_check(self):
-        env = TransformedEnv(SerialEnv(2, mock_env), delay_stack(1, 0, 1, 0))
-        check_env_specs(env)
-
-    def test_trans_parallel_env_check(self):
-        env = TransformedEnv(ParallelEnv(2, mock_env), delay_stack(1, 1, 2, 0))
-        try:
-            check_env_specs(env)
-            td = env.rollout(5)
-            assert torch.equal(td["next", "decision_augmented"][:, 2:], td["augmented"][:, :3])
-        finally:
-            env.close()
+    def check_trans_parallel(self, env, td):
+        assert torch.equal(td["next", "decision_augmented"][:, 2:], td["augmented"][:, :3])
 
     def test_transform_no_env(self):
         with pytest.raises(NotImplementedError, match="parent environment"):

@@ -2,16 +2,13 @@
 
 from __future__ import annotations
 
-import functools
-
 import pytest
 import torch
 from tensordict import TensorDict
 from torchrl.data import Bounded, Categorical, Composite, LazyTensorStorage, ReplayBuffer, Unbounded
-from torchrl.envs import Compose, EnvBase, ParallelEnv, SerialEnv, TransformedEnv
-from torchrl.envs.utils import check_env_specs
-from torchrl.testing.mocking_classes import ContinuousActionVecMockEnv
+from torchrl.envs import Compose, EnvBase, SerialEnv, TransformedEnv
 
+from _transform_base import Case, TransformBase, mock_env
 from torchrl_teleop.envs import FreeFloatingEnv
 from torchrl_teleop.transforms import (
     ActionDelay,
@@ -98,19 +95,6 @@ def ones_policy(td):
     return td
 
 
-def mock_env():
-    return ContinuousActionVecMockEnv()
-
-
-def with_transform(env_factory, transform_factory):
-    return TransformedEnv(env_factory(), transform_factory())
-
-
-def factory(env_factory, transform_factory):
-    """A picklable factory (ParallelEnv spawns its workers)."""
-    return functools.partial(with_transform, env_factory, transform_factory)
-
-
 def periodic_factory():
     return PeriodicJointFailure(2, period=4, joints=[0, 2])
 
@@ -160,6 +144,14 @@ def rollout_executed(env, steps):
     return td, td["next", "observation"]
 
 
+def all_but_mass_factory():
+    # Every fault but the base-mass ones, which need the simulator of each worker.
+    return Compose(
+        PeriodicJointFailure(2, period=4, joints=[0]), RandomJointFailure(0.1),
+        ActionNoise(0.1), ObservationNoise(0.01), ObservationDelay(1), PacketLoss(1.0), CommInterruption(2, 5),
+    )
+
+
 # ============================================================ the TransformBase matrix
 # The same matrix for every transform: (name, transform factory, env factory).
 MATRIX = [
@@ -172,66 +164,34 @@ MATRIX = [
     ("base_mass", mass_factory, robot_factory),
     ("mass_decay", decay_factory, robot_factory),
 ]
-IDS = [m[0] for m in MATRIX]
+FAULT_CASES = [Case(tf, ef, name) for name, tf, ef in MATRIX]
 
 
-class TestMatrix:
-    @pytest.mark.parametrize("name,tf,ef", MATRIX, ids=IDS)
-    def test_single_trans_env_check(self, name, tf, ef):
-        env = TransformedEnv(ef(), tf())
-        check_env_specs(env)
-        td = env.rollout(6)
-        assert td.shape == (6,)
-
-    @pytest.mark.parametrize("name,tf,ef", MATRIX, ids=IDS)
-    def test_serial_trans_env_check(self, name, tf, ef):
-        env = SerialEnv(2, factory(ef, tf))
-        check_env_specs(env)
-
-    def test_parallel_trans_env_check(self):
+class TestMatrix(TransformBase):
+    CASES = {
+        "single": FAULT_CASES,
+        "serial": FAULT_CASES,
         # Two workers (spawning is slow): one robot per worker carrying every
         # kind of state (a tensordict clock, the downlink channel, the simulator).
-        env = ParallelEnv(2, factory(robot_factory, all_faults_factory))
-        try:
-            check_env_specs(env)
-            td = env.rollout(5)
-            assert td.shape == (2, 5)
-            assert td["fault_clock"].squeeze(-1).tolist() == [[0, 1, 2, 3, 4]] * 2
-            failed = td["next", "joint_failed"][..., 0]
-            assert failed.tolist() == [[True, True, False, False, True]] * 2
-            assert (td["next", "downlink", "packets_lost"][:, -1] == 6).all()
-            mass = td["next", "base_mass"].squeeze(-1)
-            expected = torch.tensor([30.0, 30 * 0.94, 30 * 0.94, 30 * 0.94**2, 30 * 0.94**2])
-            torch.testing.assert_close(mass, expected.expand(2, 5))
-        finally:
-            env.close()
+        "parallel": Case(all_faults_factory, robot_factory),
+        # The mass transforms belong inside each worker (test_mass_over_batched_env).
+        "trans_serial": [c for c in FAULT_CASES if c.id not in ("base_mass", "mass_decay")],
+        "trans_parallel": Case(all_but_mass_factory, robot_factory),
+    }
+    ROLLOUT = {"single": 6, "serial": 4, "parallel": 5, "trans_serial": 4, "trans_parallel": 4}
 
-    @pytest.mark.parametrize(
-        "name,tf,ef", [m for m in MATRIX if m[0] not in ("base_mass", "mass_decay")],
-        ids=[i for i in IDS if i not in ("base_mass", "mass_decay")],
-    )
-    def test_trans_serial_env_check(self, name, tf, ef):
-        env = TransformedEnv(SerialEnv(2, ef), tf())
-        check_env_specs(env)
-        td = env.rollout(4)
-        assert td.shape == (2, 4)
+    def check_parallel(self, env, td):
+        assert td["fault_clock"].squeeze(-1).tolist() == [[0, 1, 2, 3, 4]] * 2
+        failed = td["next", "joint_failed"][..., 0]
+        assert failed.tolist() == [[True, True, False, False, True]] * 2
+        assert (td["next", "downlink", "packets_lost"][:, -1] == 6).all()
+        mass = td["next", "base_mass"].squeeze(-1)
+        expected = torch.tensor([30.0, 30 * 0.94, 30 * 0.94, 30 * 0.94**2, 30 * 0.94**2])
+        torch.testing.assert_close(mass, expected.expand(2, 5))
 
-    def test_trans_parallel_env_check(self):
-        # Every fault over a ParallelEnv of two robots, but the base-mass
-        # ones, which need the simulator of each worker (see the test below).
-        ts = Compose(
-            PeriodicJointFailure(2, period=4, joints=[0]), RandomJointFailure(0.1),
-            ActionNoise(0.1), ObservationNoise(0.01), ObservationDelay(1), PacketLoss(1.0), CommInterruption(2, 5),
-        )
-        env = TransformedEnv(ParallelEnv(2, robot_factory), ts)
-        try:
-            check_env_specs(env)
-            td = env.rollout(4)
-            assert td.shape == (2, 4)
-            assert (td["next", "downlink", "packets_lost"][:, -1] == 5).all()
-            assert td["next", "joint_failed"][..., 0].tolist() == [[True, True, False, False]] * 2
-        finally:
-            env.close()
+    def check_trans_parallel(self, env, td):
+        assert (td["next", "downlink", "packets_lost"][:, -1] == 5).all()
+        assert td["next", "joint_failed"][..., 0].tolist() == [[True, True, False, False]] * 2
 
     def test_mass_over_batched_env(self):
         # The mass transforms belong inside each worker (the serial and

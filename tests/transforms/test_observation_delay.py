@@ -2,21 +2,17 @@
 
 from __future__ import annotations
 
+import functools
+
 import pytest
 import torch
 from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, ReplayBuffer
-from torchrl.envs import CatTensors, Compose, ParallelEnv, SerialEnv, TransformedEnv
+from torchrl.envs import CatTensors, Compose, TransformedEnv
 from torchrl.envs.utils import check_env_specs, step_mdp
-from torchrl.testing.mocking_classes import ContinuousActionVecMockEnv
 
-from _delay_utils import (
-    StepIndexEnv,
-    make_transformed,
-    mock_env,
-    observation_delay_factory,
-    reference_link,
-)
+from _delay_utils import StepIndexEnv, reference_link
+from _transform_base import Case, TransformBase
 from torchrl_teleop.transforms import JitterSampler, ObservationDelay, ReplayJitter, UniformJitter
 
 
@@ -25,42 +21,29 @@ def _series(td, key):
     return torch.cat([td[key][..., :1, :], td["next", key]], dim=-2)
 
 
-class TestObservationDelayMatrix:
-    def test_single_trans_env_check(self):
-        env = TransformedEnv(ContinuousActionVecMockEnv(), ObservationDelay(2, jitter=1))
-        check_env_specs(env)
-        td = env.rollout(5)
+class TestObservationDelayMatrix(TransformBase):
+    IN_EACH_ENV = Case(functools.partial(ObservationDelay, 2, jitter=1))
+    CASES = {
+        "single": IN_EACH_ENV,
+        "serial": IN_EACH_ENV,
+        "parallel": IN_EACH_ENV,
+        "trans_serial": Case(functools.partial(ObservationDelay, 1, jitter=2)),
+        "trans_parallel": Case(functools.partial(ObservationDelay, 1)),
+    }
+    ROLLOUT = {"single": 5, "parallel": 4, "trans_parallel": 4}
+
+    def check_single(self, env, td):
         # the held observation is not the true one while the delay lasts
         assert (td["observation"][0] == 0).all()
         assert (td["belief"][0] != 0).any()
 
-    def test_serial_trans_env_check(self):
-        env = SerialEnv(2, make_transformed(observation_delay_factory))
-        check_env_specs(env)
+    def check_parallel(self, env, td):
+        assert td["observation_age"].shape == (2, 4, 1)
+        assert (td["observation_age"][:, 0] == 1).all()
 
-    def test_parallel_trans_env_check(self):
-        env = ParallelEnv(2, make_transformed(observation_delay_factory))
-        try:
-            check_env_specs(env)
-            td = env.rollout(4)
-            assert td["observation_age"].shape == (2, 4, 1)
-            assert (td["observation_age"][:, 0] == 1).all()
-        finally:
-            env.close()
-
-    def test_trans_serial_env_check(self):
-        env = TransformedEnv(SerialEnv(2, mock_env), ObservationDelay(1, jitter=2))
-        check_env_specs(env)
-
-    def test_trans_parallel_env_check(self):
-        env = TransformedEnv(ParallelEnv(2, mock_env), ObservationDelay(1))
-        try:
-            check_env_specs(env)
-            td = env.rollout(4)
-            # the true state goes to belief, the observation follows one step later
-            assert (td["next", "observation"][:, 0] == td["belief"][:, 0]).all()
-        finally:
-            env.close()
+    def check_trans_parallel(self, env, td):
+        # the true state goes to belief, the observation follows one step later
+        assert (td["next", "observation"][:, 0] == td["belief"][:, 0]).all()
 
     def test_transform_no_env(self):
         t = ObservationDelay(1)
