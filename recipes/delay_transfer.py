@@ -19,26 +19,17 @@ from __future__ import annotations
 
 import argparse
 import json
-import re
 import sys
 import time
 from pathlib import Path
 
 from torchrl_teleop.experiment import DelayConfig, atomic_write_bytes, atomic_write_json, check_policy_covers
 from torchrl_teleop.experiment import evaluate, figure_png, labelled_file, load_policy, policy_history
-
-LINK = re.compile(r"^([cr])-(\d+)$")
-
+from torchrl_teleop.scenarios import scenario
 
 def parse_link(name: str) -> DelayConfig:
-    """``c-d`` / ``r-d`` as a :class:`DelayConfig` (see the module docstring)."""
-    m = LINK.match(name)
-    if not m:
-        raise ValueError(f"--links: {name!r} is not a link; allowed forms: c-<d> (constant) or r-<d> (random), e.g. c-6")
-    kind, d = m.group(1), int(m.group(2))
-    if kind == "r" and (d < 2 or d % 2):
-        raise ValueError(f"--links: {name!r}: a random link r-d needs an even d >= 2 (d_a = d/2, d_o = d/2 + U{{0..d/2}})")
-    return DelayConfig(d) if kind == "c" else DelayConfig(d, obs_jitter=d // 2)
+    """``c-d`` / ``r-d`` as a :class:`DelayConfig` (:func:`torchrl_teleop.scenarios.scenario`)."""
+    return scenario(name, arg="--links")
 
 
 def evaluate_cell(actor, meta, link: str, episodes: int, seed: int) -> dict:

@@ -18,7 +18,6 @@ from __future__ import annotations
 import argparse
 import csv
 import io
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -27,19 +26,15 @@ import torch
 
 from torchrl_teleop.experiment import DelayConfig, atomic_write_bytes, evaluate, figure_png, load_policy
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # recipes/utils.py
+from utils import git_commit  # noqa: E402
+
 #: What the paper reports for Fig. 7 (d = 6, d_o = 0..6): final returns around 75 for
 #: every split, the highest average returns at d_o = 0 and d_o = 2.
 PAPER_FINAL_RETURN = 75.0
 
 FIELDS = ["obs_delay", "action_delay", "run", "policy", "frames", "train_seed", "train_minutes", "episodes", "seed",
           "success_rate", "success_rate_stderr", "steps_mean", "steps_std", "return_mean", "eval_wall_s"]
-
-
-def commit() -> str:
-    try:
-        return subprocess.check_output(["git", "rev-parse", "--short", "HEAD"], text=True, stderr=subprocess.DEVNULL).strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
 
 
 def run_policy(run: Path, frames: int | None) -> Path:
@@ -103,7 +98,7 @@ def markdown(rows: list[dict], command: str) -> str:
     lines = [
         f"# Fig. 7: BSAC with the round trip fixed at d = {d} and the split varied",
         "",
-        f"Made by `{command}` at commit {commit()}. Each policy is evaluated on {rows[0]['episodes']} deterministic "
+        f"Made by `{command}` at commit {git_commit()}. Each policy is evaluated on {rows[0]['episodes']} deterministic "
         f"episodes (evaluation seed {rows[0]['seed']}, not used in training) under the split it was trained for.",
         "",
         f"The paper reads Fig. 7 as: final returns around {PAPER_FINAL_RETURN:.0f} for every d_o, highest at d_o = 0 "

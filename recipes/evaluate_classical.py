@@ -55,7 +55,8 @@ import torch
 from tensordict.nn import TensorDictModuleBase
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from evaluate_robustness import git_commit, scenarios as robustness_scenarios  # noqa: E402
+from evaluate_robustness import scenarios as robustness_scenarios  # noqa: E402
+from utils import git_commit  # noqa: E402
 
 from torchrl_teleop.controllers import (  # noqa: E402
     DelayedJacobianController,
@@ -65,6 +66,7 @@ from torchrl_teleop.controllers import (  # noqa: E402
     RobotModel,
 )
 from torchrl_teleop.experiment import DelayConfig, atomic_write_bytes, atomic_write_json, evaluate, figure_png, load_policy  # noqa: E402
+from torchrl_teleop.scenarios import scenario  # noqa: E402
 
 CONTROLLERS = ("jacobian", "predictive", "mpc")
 NAMES = {"jacobian": "generalized Jacobian on the late state", "predictive": "predictive (model copy)",
@@ -86,9 +88,7 @@ REDUCED_CASES = {
 
 def fig5_scenarios() -> dict[str, DelayConfig]:
     """c-d: constant d, d_o = d_a = d/2; r-d: d_a = d/2, d_o = d/2 + U{0..d/2}."""
-    out = {f"c-{d}": DelayConfig(delay=d) for d in (2, 4, 6, 8)}
-    out.update({f"r-{d}": DelayConfig(delay=d, obs_jitter=d // 2) for d in (2, 4, 6, 8)})
-    return out
+    return {name: scenario(name) for kind in "cr" for name in (f"{kind}-{d}" for d in (2, 4, 6, 8))}
 
 
 def make_controller(name: str, delay: DelayConfig, gains: dict):

@@ -49,15 +49,15 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from evaluate_classical import Timed, make_controller  # noqa: E402
-from evaluate_robustness import git_commit  # noqa: E402
+from utils import git_commit  # noqa: E402
 
 from torchrl_teleop.controllers import PredictiveController, RobotModel  # noqa: E402
 from torchrl_teleop.envs import ActuatorGain, BaseMass, JointFriction  # noqa: E402
-from torchrl_teleop.experiment import DelayConfig, atomic_write_bytes, evaluate, figure_png, load_policy  # noqa: E402
+from torchrl_teleop.experiment import atomic_write_bytes, evaluate, figure_png, load_policy  # noqa: E402
+from torchrl_teleop.scenarios import scenario  # noqa: E402
 from torchrl_teleop.transforms import PacketLoss, PeriodicJointFailure  # noqa: E402
 
-SCENARIOS = {"c-16": DelayConfig(delay=16), "c-32": DelayConfig(delay=32), "r-32": DelayConfig(delay=32, obs_jitter=16),
-             "c-64": DelayConfig(delay=64)}
+SCENARIOS = {name: scenario(name) for name in ("c-16", "c-32", "r-32", "c-64")}
 CLASSICAL = ("jacobian", "predictive", "oracle")
 
 

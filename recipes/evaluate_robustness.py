@@ -38,7 +38,6 @@ import csv
 import io
 import math
 import shlex
-import subprocess
 import sys
 import time
 from dataclasses import dataclass, field
@@ -49,18 +48,19 @@ from typing import Callable
 import torch
 from tqdm import tqdm
 
-from torchrl_teleop.envs import OBSTACLE_LAYOUTS
+from torchrl_teleop.envs import OBSTACLE_LAYOUTS, BaseMass, BaseMassDecay
 from torchrl_teleop.experiment import DelayConfig, atomic_write_bytes, evaluate, figure_png, load_policy
 from torchrl_teleop.transforms import (
     ActionNoise,
-    BaseMass,
-    BaseMassDecay,
     CommInterruption,
     ObservationNoise,
     PacketLoss,
     PeriodicJointFailure,
     RandomJointFailure,
 )
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # recipes/utils.py
+from utils import git_commit  # noqa: E402
 
 # ================================================================ the paper's numbers
 #: Tables III-X of the paper, typed from the text: parameter label -> (success rate,
@@ -202,15 +202,6 @@ def scenarios(delay: DelayConfig, obs_delays: list[int]) -> dict[str, Scenario]:
 
 
 # ================================================================ helpers
-def git_commit() -> str:
-    try:
-        out = subprocess.check_output(["git", "rev-parse", "--short", "HEAD"], text=True, stderr=subprocess.DEVNULL)
-        dirty = subprocess.run(["git", "diff", "--quiet", "HEAD", "--", "torchrl_teleop"], stderr=subprocess.DEVNULL)
-        return out.strip() + (" (library modified since)" if dirty.returncode == 1 else "")
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-
-
 def fmt_steps(mean, std) -> str:
     return f"{mean:.2f}±{std:.2f}"
 

@@ -25,7 +25,7 @@ from pathlib import Path
 import torch
 
 from torchrl_teleop.experiment import atomic_torch_save, atomic_write_bytes, atomic_write_json, evaluate, load_policy
-from torchrl_teleop.train_config import compose_config, delay_config, run_dir, to_yaml, validate
+from train_config import compose_config, delay_config, run_dir, to_yaml, validate
 
 #: The old flat config's names of the grid's learning keys.
 OLD_NAMES = {

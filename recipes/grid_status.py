@@ -22,8 +22,8 @@ from pathlib import Path
 
 from omegaconf import OmegaConf
 
-from torchrl_teleop.run_folder import folder_state, read_json
-from torchrl_teleop.train_config import fault_label
+from run_folder import folder_state, read_json
+from train_config import fault_label
 
 RECIPES = Path(__file__).resolve().parent
 COMMIT_FILES = ("config.yaml", "metrics.csv", "train_metrics.csv", "eval.json")

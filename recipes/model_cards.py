@@ -20,7 +20,7 @@ from pathlib import Path
 
 from omegaconf import OmegaConf
 
-from torchrl_teleop.train_config import SCENARIO_DELAYS, compose_config, load_run_config, scenario
+from train_config import SCENARIO_DELAYS, compose_config, load_run_config, scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 CARDS = ROOT / "results" / "model_cards"

@@ -99,7 +99,8 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 def faults(args) -> tuple[list, list, str]:
     """The fault transforms the flags ask for: (robot side, downlink side, description)."""
-    from torchrl_teleop.transforms import (ActionNoise, BaseMass, BaseMassDecay, CommInterruption, ObservationNoise,
+    from torchrl_teleop.envs import BaseMass, BaseMassDecay
+    from torchrl_teleop.transforms import (ActionNoise, CommInterruption, ObservationNoise,
                                            PacketLoss, PeriodicJointFailure, RandomJointFailure)
 
     before, after, words = [], [], []

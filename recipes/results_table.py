@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import subprocess
 import sys
 from pathlib import Path
 
@@ -21,17 +20,13 @@ import torch
 
 from torchrl_teleop.experiment import DelayConfig, atomic_write_bytes, evaluate, load_policy
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # recipes/utils.py
+from utils import git_commit  # noqa: E402
+
 #: Fig. 5 (constant delay 6) as the paper describes it: BSAC 0.95 (Tables III-X), SACAS
 #: about 0.5, Mapping fails to learn, delay-free SAC the ceiling (no number given).
 PAPER = {"bsac": "0.95", "sacas": "~0.5", "mapping": "~0 (fails to learn)", "sac": "ceiling (not given)"}
 NAMES = {"bsac": "BSAC", "sacas": "SACAS", "mapping": "Mapping", "sac": "SAC, delay-free"}
-
-
-def commit() -> str:
-    try:
-        return subprocess.check_output(["git", "rev-parse", "--short", "HEAD"], text=True).strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
 
 
 def training_info(run: Path | None, frames: int | None):
@@ -76,7 +71,7 @@ def main(argv=None):
     header = (
         f"Made by `python recipes/results_table.py {' '.join(map(str, args.policies))}"
         f"{' --runs ' + ' '.join(map(str, runs)) if args.runs else ''} --episodes {args.episodes} --seed {args.seed} --out {args.out}`"
-        f" at commit {commit()}; {args.episodes} deterministic episodes, evaluation seed {args.seed} (not used in training or tuning).\n\n"
+        f" at commit {git_commit()}; {args.episodes} deterministic episodes, evaluation seed {args.seed} (not used in training or tuning).\n\n"
     )
     atomic_write_bytes(args.out, (header + "\n".join(lines) + "\n").encode())
     print(f"wrote {args.out}")

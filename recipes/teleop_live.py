@@ -34,13 +34,15 @@ import os
 import platform
 import random
 import signal
-import subprocess
 import sys
 import time
 from pathlib import Path
 
 from torchrl_teleop.files import atomic_write_json
 from torchrl_teleop.link import LinkConfig, load_trace, run_live
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # recipes/utils.py
+from utils import git_commit  # noqa: E402
 
 
 def parse_args(argv=None):
@@ -107,19 +109,6 @@ def policy_env_kwargs(spec: str) -> dict:
     from torchrl_teleop import pretrained
 
     return dict(pretrained.load(spec).env_kwargs)
-
-
-def git_commit() -> str:
-    """HEAD, with ``+modified`` when the link's own files differ from it."""
-    root = Path(__file__).resolve().parents[1]
-    try:
-        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=root,
-                              check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "torchrl_teleop/link", "recipes/teleop_live.py"],
-                               capture_output=True, text=True, cwd=root, check=True).stdout.strip()
-        return head + ("+modified" if dirty else "")
-    except Exception:  # noqa: BLE001
-        return "unknown"
 
 
 def _fmt(d: dict, keys=("p50", "p95", "max")) -> str:
@@ -324,7 +313,7 @@ def main(argv=None) -> dict:
     link = build_link(args)
     env_kwargs = policy_env_kwargs(args.policy)
     t0 = time.time()
-    commit = git_commit()  # at the start: the code that ran
+    commit = git_commit("torchrl_teleop/link", "recipes/teleop_live.py")  # at the start: the code that ran
     load_start = os.getloadavg()
 
     def progress(rec):

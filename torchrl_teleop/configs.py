@@ -218,7 +218,7 @@ class DelayStackConfig(TransformConfig):
 def _make_delay_stack(algorithm="bsac", **delay):
     from torchrl.envs import Compose
 
-    from torchrl_teleop.experiment import DelayConfig, delay_transforms
+    from torchrl_teleop.env_factory import DelayConfig, delay_transforms
 
     return Compose(*delay_transforms(algorithm, DelayConfig(**delay)))
 
@@ -226,11 +226,11 @@ def _make_delay_stack(algorithm="bsac", **delay):
 # ================================================================ faults and noise
 @dataclass
 class BaseMassConfig(TransformConfig):
-    """:class:`~torchrl_teleop.transforms.BaseMass`: the base mass in kg (Table III)."""
+    """:class:`~torchrl_teleop.envs.BaseMass`: the base mass in kg (Table III)."""
 
     mass: float = MISSING
     scale_inertia: bool = True
-    _target_: str = "torchrl_teleop.transforms.BaseMass"
+    _target_: str = "torchrl_teleop.envs.BaseMass"
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -238,14 +238,14 @@ class BaseMassConfig(TransformConfig):
 
 @dataclass
 class BaseMassDecayConfig(TransformConfig):
-    """:class:`~torchrl_teleop.transforms.BaseMassDecay`: ``percent`` of the mass lost
+    """:class:`~torchrl_teleop.envs.BaseMassDecay`: ``percent`` of the mass lost
     every ``every`` steps (Table X)."""
 
     percent: float = MISSING
     every: int = 10
     mass: float | None = None
     scale_inertia: bool = True
-    _target_: str = "torchrl_teleop.transforms.BaseMassDecay"
+    _target_: str = "torchrl_teleop.envs.BaseMassDecay"
 
     def __post_init__(self) -> None:
         super().__post_init__()

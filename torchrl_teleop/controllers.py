@@ -31,7 +31,7 @@ world-frame one rotated into the base frame, and its linear velocity is that
 of the base's centre of mass moved to the body origin. The remaining fields
 (end effector, distance) are functions of these. The only loss is the
 observation's float32 rounding, so an exact model predicts the true state to
-about 1e-6 (``tests/test_controllers.py`` pins it).
+about 1e-6 (``tests/policies/test_controllers.py`` pins it).
 
 Prediction timing (docs/keys.md, the delay model). At decision ``t`` the held
 observation is ``s_{t-z}`` (age ``z``) and ``a_t`` first acts at robot step
@@ -67,8 +67,10 @@ import torch
 from tensordict import TensorDictBase, unravel_key
 from tensordict.nn import TensorDictModuleBase
 
+from torchrl_teleop._checks import check_positive
 from torchrl_teleop.envs import MODES, OBS_DIM, FreeFloatingSim, SimConfig
 from torchrl_teleop.envs.scripted import scripted_action
+from torchrl_teleop.transforms.augment_state import augmented_width
 
 __all__ = [
     "DelayedJacobianController",
@@ -78,12 +80,6 @@ __all__ = [
     "RobotModel",
     "decode_augmented",
 ]
-
-
-def _check_pos(name, value):
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value) and value > 0):
-        raise ValueError(f"{name}={value!r} must be a positive finite number")
-    return float(value)
 
 
 def _rpy_to_quat(rpy: np.ndarray) -> np.ndarray:
@@ -130,7 +126,7 @@ class RobotModel:
                  frame_skip: int = 10, timestep: float = 0.004, integrator: str = "RK4"):
         if mode not in MODES:
             raise ValueError(f"mode={mode!r} is not supported; allowed values: {list(MODES)}")
-        base_mass = _check_pos("base_mass", base_mass)
+        base_mass = check_positive("base_mass", base_mass)
         # The env's own simulator class with one robot: same MJCF, same observation code.
         self.sim = FreeFloatingSim(SimConfig(mode=mode, num_envs=1, frame_skip=frame_skip, timestep=timestep,
                                              integrator=integrator), seed=0)
@@ -223,9 +219,9 @@ class JacobianLaw:
     """
 
     def __init__(self, gain: float = 1.5, vmax: float = 0.25, kd: float = 3.0):
-        self.gain = _check_pos("gain", gain)
-        self.vmax = _check_pos("vmax", vmax)
-        self.kd = _check_pos("kd", kd)
+        self.gain = check_positive("gain", gain)
+        self.vmax = check_positive("vmax", vmax)
+        self.kd = check_positive("kd", kd)
 
     def __call__(self, model: RobotModel) -> np.ndarray:
         return scripted_action(model.sim, gain=self.gain, vmax=self.vmax, kd=self.kd)[0]
@@ -251,7 +247,7 @@ def decode_augmented(x: np.ndarray, obs_dim: int, history: int, age_cap: int, n_
         >>> window[0].tolist(), age.tolist()
         ([[0.0, 1.0, 2.0], [3.0, 4.0, 5.0]], [1])
     """
-    n_x = obs_dim + history * n_act + 1
+    n_x = augmented_width(obs_dim, history, n_act)
     if x.shape[-1] != n_x:
         raise ValueError(f"augmented state has {x.shape[-1]} values; obs_dim={obs_dim}, history={history} and "
                          f"{n_act} actions give {n_x} (is the controller's delay the env's?)")
@@ -263,16 +259,14 @@ def decode_augmented(x: np.ndarray, obs_dim: int, history: int, age_cap: int, n_
 
 def _link_layout(delay):
     """(K, d_a, A) of the augmented state that make_env builds for ``delay``."""
-    from torchrl_teleop.experiment import DelayConfig
+    from torchrl_teleop.env_factory import DelayConfig
 
     if not isinstance(delay, DelayConfig):
         raise TypeError(f"delay={delay!r} must be a torchrl_teleop.experiment.DelayConfig (the env's link)")
-    lag = delay.action_delay + delay.action_jitter
-    required = delay.obs_delay + delay.obs_jitter + lag
-    K = required if delay.history is None else delay.history
+    K = delay.effective_history
     if K < 1:
         raise ValueError(f"delay={delay.describe()} has no command window (history K = 0); a predictor needs a delay")
-    return K, delay.action_delay, K - lag
+    return K, delay.action_delay, delay.age_cap
 
 
 # ================================================================ policies
@@ -459,14 +453,14 @@ class PredictiveMPC(PredictiveController):
         super().__init__(delay, in_key, out_key=out_key, model=model, law=law)
         if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1:
             raise ValueError(f"horizon={horizon!r} must be an integer >= 1 (control steps)")
-        scales = tuple(_check_pos("gain_scales entry", s) for s in gain_scales)
+        scales = tuple(check_positive("gain_scales entry", s) for s in gain_scales)
         if not scales:
             raise ValueError("gain_scales=() must hold at least one multiplier")
         if not isinstance(self.law, JacobianLaw):
             raise TypeError(f"PredictiveMPC needs a JacobianLaw (its gain is scaled), got law={self.law!r}")
         self.horizon = horizon
         self.gain_scales = scales
-        self.success_threshold = _check_pos("success_threshold", success_threshold)
+        self.success_threshold = check_positive("success_threshold", success_threshold)
         self._candidates = [JacobianLaw(self.law.gain * s, self.law.vmax, self.law.kd) for s in scales]
 
     def _decide(self):

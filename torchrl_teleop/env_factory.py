@@ -22,26 +22,14 @@ from functools import partial
 
 from torchrl.envs import Compose, TransformedEnv
 
+from torchrl_teleop.algorithms import ALGORITHMS, POLICY_KEY, check_algorithm  # noqa: F401 (re-exported)
 from torchrl_teleop.envs import FreeFloatingEnv
-from torchrl_teleop.transforms.augment_state import AGE_SCALES
+from torchrl_teleop.transforms.augment_state import AGE_SCALES, window_layout
 
-#: The algorithms the recipe trains: BSACLoss's four (the same loss with other keys,
-#: ``objectives.ALGORITHMS``) and the two losses of their own (ADSACLoss, VDPOLoss),
-#: whose env is BSAC's (the augmented state and the belief).
-ALGORITHMS = ("bsac", "sacas", "mapping", "sac", "adsac", "vdpo")
-#: The key each algorithm's policy reads at deployment.
-POLICY_KEY = {"bsac": "augmented", "sacas": "augmented", "mapping": "observation", "sac": "observation",
-              "adsac": "augmented", "vdpo": "augmented"}
 INITIAL_COMMANDS = ("zeros", "random")
 #: The envs :func:`make_env` builds: FreeFloating (this library's simulator), any Gymnasium
 #: id (torchrl's GymEnv) and any dm_control suite task (DMControlEnv, id ``domain/task``).
 ENV_NAMES = ("freefloating", "gym", "dm_control")
-
-
-def check_algorithm(algorithm: str) -> str:
-    if algorithm not in ALGORITHMS:
-        raise ValueError(f"algorithm={algorithm!r} is not supported; allowed values: {list(ALGORITHMS)}")
-    return algorithm
 
 
 @dataclass
@@ -85,16 +73,24 @@ class DelayConfig:
     def action_delay(self) -> int:
         return self.delay - self.obs_delay
 
+    def _layout(self) -> tuple[int, int, int]:
+        return window_layout(self.obs_delay + self.obs_jitter, self.action_delay + self.action_jitter, self.history)
+
     @property
     def required_history(self) -> int:
         """The history K an augmented state needs on this link: the largest
         age plus the uplink lag, d_o + xi_o + d_a + xi_a."""
-        return self.delay + self.obs_jitter + self.action_jitter
+        return self._layout()[1]
 
     @property
     def effective_history(self) -> int:
         """The K that AugmentState uses: ``history``, else :attr:`required_history`."""
-        return self.required_history if self.history is None else self.history
+        return self._layout()[0]
+
+    @property
+    def age_cap(self) -> int:
+        """A, the largest age the augmented state's feature tells apart: K - (d_a + xi_a)."""
+        return self._layout()[2]
 
     def describe(self) -> str:
         kind = "random" if (self.obs_jitter or self.action_jitter) else "constant"

@@ -19,8 +19,10 @@ import math
 import torch
 from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
-from torchrl_teleop.env_factory import POLICY_KEY, DelayConfig, check_algorithm, env_max_steps, make_env
-from torchrl_teleop.policies import _covering, _policy_in_dim, check_policy_covers
+from torchrl_teleop.algorithms import POLICY_KEY, check_algorithm
+from torchrl_teleop.env_factory import DelayConfig, env_max_steps, make_env
+from torchrl_teleop.policies import covering_delay, policy_in_dim, check_policy_covers
+from torchrl_teleop.transforms.augment_state import augmented_width
 
 @torch.no_grad()
 def run_episodes(policy, env, max_steps: int = 250, deterministic: bool = True) -> dict:
@@ -141,14 +143,14 @@ def evaluate(
 def _history_from_width(policy, delay: DelayConfig, env) -> DelayConfig:
     """``delay`` with the history that the policy's input width encodes
     (``delay`` itself when ``env``'s augmented state already fits)."""
-    width = _policy_in_dim(policy)
+    width = policy_in_dim(policy)
     spec = env.observation_spec
     n_x = spec["augmented"].shape[-1]
     if width is None or width == n_x:
         return delay
     n_obs = spec["observation"].shape[-1]
     n_act = env.action_spec.shape[-1]
-    k, rest = divmod(width - n_obs - 1, n_act)
+    k, rest = divmod(width - augmented_width(n_obs, 0, n_act), n_act)
     if rest or k < 1:
         env.close()
         raise ValueError(
@@ -156,7 +158,7 @@ def _history_from_width(policy, delay: DelayConfig, env) -> DelayConfig:
             f"({n_obs} observed + K x {n_act} commands + 1 age); is it a policy of another algorithm or env?"
         )
     try:
-        return _covering(k, delay, f"read from its input width {width}", delay.age_scale)
+        return covering_delay(k, delay, f"read from its input width {width}", delay.age_scale)
     except ValueError:
         env.close()
         raise

@@ -7,7 +7,7 @@ re-implement the link: the env goes into torchrl's ``GymWrapper``, the transform
 :class:`~torchrl_teleop.transforms.AugmentState`, or any stack you pass) act on it in a
 ``TransformedEnv``, and the wrapper hands the result back as a ``gymnasium.Env``. What an
 SB3 or CleanRL agent sees is therefore step for step what a TorchRL agent sees
-(``tests/test_gym_wrappers.py`` checks it on the same seeds).
+(``tests/envs/test_gym_wrappers.py`` checks it on the same seeds).
 
 For vector envs, wrap each sub-env: ``gym.make_vec(..., wrappers=[DelayWrapper])`` or
 ``gym.vector.SyncVectorEnv([lambda: DelayWrapper(gym.make(...)), ...])``; each sub-env
@@ -149,7 +149,7 @@ class DelayWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     ):
         from torchrl.envs import Compose, GymWrapper, TransformedEnv
 
-        from torchrl_teleop.experiment import DelayConfig
+        from torchrl_teleop.env_factory import DelayConfig
         from torchrl_teleop.transforms import ActionDelay, AugmentState, ObservationDelay
 
         link_args = dict(delay=delay, obs_delay=obs_delay, obs_jitter=obs_jitter, action_jitter=action_jitter,

@@ -39,6 +39,8 @@ from torch import nn
 from torchrl.data import Bounded, Composite, TensorSpec
 from torchrl.modules import ProbabilisticActor, TanhNormal
 
+from torchrl_teleop._checks import check_int
+
 __all__ = [
     "EnsembleQNet",
     "ListEnsemble",
@@ -61,12 +63,6 @@ def _check_hidden(hidden: Sequence[int]) -> tuple[int, ...]:
     return hidden
 
 
-def _check_dim(name: str, value) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
-        raise ValueError(f"{name} must be a positive int, got {value!r}")
-    return value
-
-
 def _activation(activation: str) -> type[nn.Module]:
     try:
         return _ACTIVATIONS[activation]
@@ -86,12 +82,12 @@ def mlp(in_dim: int, out_dim: int, hidden: Sequence[int] = (256, 256), activatio
     hidden = _check_hidden(hidden)
     act = _activation(activation)
     layers: list[nn.Module] = []
-    dims = (_check_dim("in_dim", in_dim), *hidden)
+    dims = (check_int("in_dim", low=1, value=in_dim), *hidden)
     for d_in, d_out in zip(dims[:-1], dims[1:]):
         # In place after a Linear is safe (Linear's backward does not need its
         # output) and saves an allocation per layer per call.
         layers += [nn.Linear(d_in, d_out), act(inplace=True) if act is nn.ReLU else act()]
-    layers.append(nn.Linear(dims[-1], _check_dim("out_dim", out_dim)))
+    layers.append(nn.Linear(dims[-1], check_int("out_dim", low=1, value=out_dim)))
     return nn.Sequential(*layers)
 
 
@@ -187,7 +183,7 @@ def make_actor(
         torch.Size([3])
     """
     spec = _action_leaf(action_spec)
-    act_dim = _check_dim("action_spec.shape[-1]", int(spec.shape[-1]) if len(spec.shape) else 0)
+    act_dim = check_int("action_spec.shape[-1]", low=1, value=int(spec.shape[-1]) if len(spec.shape) else 0)
     net = nn.Sequential(*mlp(in_dim, 2 * act_dim, hidden, activation), NormalParamExtractor())
     # A clear error for an input of another size (another link or history K) instead of
     # torch's "mat1 and mat2 shapes cannot be multiplied"; a hook adds no parameter.
@@ -241,9 +237,9 @@ class EnsembleQNet(nn.Module):
         activation: str = "relu",
     ) -> None:
         super().__init__()
-        self.obs_dim = _check_dim("obs_dim", obs_dim)
-        self.act_dim = _check_dim("act_dim", act_dim)
-        self.num_nets = _check_dim("num_nets", num_nets)
+        self.obs_dim = check_int("obs_dim", low=1, value=obs_dim)
+        self.act_dim = check_int("act_dim", low=1, value=act_dim)
+        self.num_nets = check_int("num_nets", low=1, value=num_nets)
         self.hidden = _check_hidden(hidden)
         if activation != "relu":
             _activation(activation)  # validates the name
@@ -356,7 +352,7 @@ class ListEnsemble(nn.Module):
 
     def __init__(self, module: nn.Module, num_nets: int) -> None:
         super().__init__()
-        self.num_nets = _check_dim("num_nets", num_nets)
+        self.num_nets = check_int("num_nets", low=1, value=num_nets)
         members = [module]
         for _ in range(num_nets - 1):
             m = copy.deepcopy(module)

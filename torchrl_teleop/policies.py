@@ -17,8 +17,10 @@ from dataclasses import asdict, replace
 import torch
 from torchrl.data import Composite
 
-from torchrl_teleop.env_factory import ENV_NAMES, POLICY_KEY, DelayConfig, check_algorithm, check_env, env_action_spec
+from torchrl_teleop.algorithms import POLICY_KEY, check_algorithm
+from torchrl_teleop.env_factory import ENV_NAMES, DelayConfig, check_env, env_action_spec
 from torchrl_teleop.files import atomic_torch_save
+from torchrl_teleop.transforms.augment_state import augmented_width
 
 def policy_history(meta: dict) -> int | None:
     """The history K of the policy described by ``meta`` (a policy file's
@@ -56,10 +58,10 @@ def check_policy_covers(meta: dict, delay: DelayConfig) -> DelayConfig:
     if k is None:
         return delay
     trained = DelayConfig(**meta["delay"])
-    return _covering(k, delay, f"trained under {trained.describe()}", trained.age_scale)
+    return covering_delay(k, delay, f"trained under {trained.describe()}", trained.age_scale)
 
 
-def _covering(k: int, delay: DelayConfig, origin: str, age_scale: str = "link") -> DelayConfig:
+def covering_delay(k: int, delay: DelayConfig, origin: str, age_scale: str = "link") -> DelayConfig:
     if delay.history is not None and delay.history != k:
         raise ValueError(
             f"the policy's history is K={k} commands, but the delay configuration asks for history={delay.history}; "
@@ -76,7 +78,7 @@ def _covering(k: int, delay: DelayConfig, origin: str, age_scale: str = "link") 
     return replace(delay, history=k, age_scale=age_scale)
 
 
-def _policy_in_dim(policy) -> int | None:
+def policy_in_dim(policy) -> int | None:
     """The input width of the policy's first linear layer, if it has one."""
     for m in policy.modules():
         n = getattr(m, "in_features", None)
@@ -157,7 +159,7 @@ def check_policy_meta(meta, state_dict, path, act_dim: int) -> None:
             raise ValueError(f"{path}: the policy's delay is not a valid link ({e})") from None
         if cfg.effective_history > MAX_LINK_STEPS:
             raise ValueError(f"{path}: the policy's history K={cfg.effective_history} exceeds {MAX_LINK_STEPS} commands")
-        if POLICY_KEY[alg] == "augmented" and in_dim - cfg.effective_history * act_dim - 1 < 1:
+        if POLICY_KEY[alg] == "augmented" and in_dim - augmented_width(0, cfg.effective_history, act_dim) < 1:
             raise ValueError(f"{path}: the policy reads {in_dim} values, too few for an augmented state with history "
                              f"K={cfg.effective_history} ({act_dim} values per command, one age feature and the "
                              "observation): its metadata does not fit its weights")

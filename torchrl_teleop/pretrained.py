@@ -36,7 +36,10 @@ import numpy as np
 import torch
 from tensordict.nn import InteractionType
 
-from torchrl_teleop.experiment import POLICY_KEY, DelayConfig, load_policy, make_env
+from torchrl_teleop._data import data_dir
+from torchrl_teleop.algorithms import POLICY_KEY
+from torchrl_teleop.env_factory import DelayConfig, make_env
+from torchrl_teleop.policies import load_policy
 
 __all__ = ["PretrainedPolicy", "card", "check_env", "delay_stack", "list_policies", "load", "results_dir"]
 
@@ -48,9 +51,9 @@ _SUFFIX = "_policy.pt"
 def results_dir(root: str | os.PathLike | None = None) -> Path:
     """The folder that holds the shipped ``*_policy.pt`` files.
 
-    ``root`` if given, else ``$TORCHRL_TELEOP_RESULTS``, else ``results/`` of the
-    source checkout this package was imported from, else the copy the wheel ships
-    (``torchrl_teleop/_results``). Raises FileNotFoundError (saying where it looked)
+    ``root`` if given, else ``$TORCHRL_TELEOP_RESULTS``, else the package data
+    ``torchrl_teleop._results`` (the wheel's copy; ``results/`` of a checkout, which
+    pyproject.toml maps onto it, see :mod:`torchrl_teleop._data`). Raises FileNotFoundError (saying where it looked)
     when the folder has no policy file.
     """
     if root is not None:
@@ -58,9 +61,8 @@ def results_dir(root: str | os.PathLike | None = None) -> Path:
     elif os.environ.get(RESULTS_ENV_VAR):
         where, how = Path(os.environ[RESULTS_ENV_VAR]), f"${RESULTS_ENV_VAR}"
     else:
-        where, how = Path(__file__).resolve().parents[1] / "results", "the source checkout"
-        if not any(where.glob(f"*{_SUFFIX}")):
-            where, how = Path(__file__).resolve().parent / "_results", "the installed package"
+        where = data_dir("torchrl_teleop._results", "results", f"*{_SUFFIX}")
+        where, how = (where or Path(__file__).resolve().parent / "_results"), "the package data torchrl_teleop._results"
     if not where.is_dir() or not any(where.glob(f"*{_SUFFIX}")):
         raise FileNotFoundError(
             f"no shipped policies (*{_SUFFIX}) in {where} (from {how}). They live in results/ of a source "
@@ -100,7 +102,7 @@ def _expected_stack(algorithm: str, delay: DelayConfig) -> dict:
              "action_delay": delay.action_delay, "action_jitter": delay.action_jitter, "initial": delay.initial,
              "augmented": POLICY_KEY[algorithm] == "augmented"}
     if stack["augmented"]:
-        stack["history"] = delay.history if delay.history is not None else delay.delay + delay.obs_jitter + delay.action_jitter
+        stack["history"] = delay.effective_history
     return stack
 
 
@@ -251,7 +253,7 @@ class PretrainedPolicy:
                  **env_overrides) -> dict:
         """Success rate, steps and return over ``episodes`` deterministic episodes in its
         training env (see :func:`torchrl_teleop.experiment.evaluate`)."""
-        from torchrl_teleop.experiment import evaluate
+        from torchrl_teleop.evaluation import evaluate
 
         return evaluate(self.actor, self.delay, self.algorithm, episodes=episodes, seed=seed,
                         env_kwargs={**self.env_kwargs, **env_overrides},

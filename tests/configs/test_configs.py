@@ -14,7 +14,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.trainers.algorithms.configs import ComposeConfig, TransformedEnvConfig
 
 from torchrl_teleop import configs as C
-from torchrl_teleop import pretrained, transforms
+from torchrl_teleop import envs, pretrained, transforms
 from torchrl_teleop.envs import FreeFloatingEnv
 from torchrl_teleop.objectives import BSACLoss
 
@@ -24,8 +24,8 @@ PARITY = [
     (C.ObservationDelayConfig, transforms.ObservationDelay, set()),
     (C.ActionDelayConfig, transforms.ActionDelay, set()),
     (C.AugmentStateConfig, transforms.AugmentState, set()),
-    (C.BaseMassConfig, transforms.BaseMass, set()),
-    (C.BaseMassDecayConfig, transforms.BaseMassDecay, set()),
+    (C.BaseMassConfig, envs.BaseMass, set()),
+    (C.BaseMassDecayConfig, envs.BaseMassDecay, set()),
     (C.PeriodicJointFailureConfig, transforms.PeriodicJointFailure, set()),
     (C.RandomJointFailureConfig, transforms.RandomJointFailure, set()),
     (C.ActionNoiseConfig, transforms.ActionNoise, set()),

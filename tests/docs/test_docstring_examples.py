@@ -20,8 +20,9 @@ WITH_EXAMPLES = {
     "torchrl_teleop.envs._obstacles",
     "torchrl_teleop.gym_wrappers",
     "torchrl_teleop.pretrained",
-    "torchrl_teleop.run_folder",
-    "torchrl_teleop.train_config",
+    "torchrl_teleop._checks",
+    "torchrl_teleop.algorithms",
+    "torchrl_teleop.scenarios",
     "torchrl_teleop.envs.faults",
     "torchrl_teleop.envs.free_floating",
     "torchrl_teleop.envs.gym",
@@ -62,3 +63,14 @@ def test_docstring_examples(name):
     assert result.failed == 0, name
     if name in WITH_EXAMPLES:
         assert result.attempted > 0, name
+
+
+#: The recipes' own modules with examples (recipes/ is on sys.path: pyproject's pytest pythonpath).
+RECIPE_MODULES = ("train_config", "run_folder")
+
+
+@pytest.mark.parametrize("name", RECIPE_MODULES)
+def test_recipe_module_examples(name):
+    module = importlib.import_module(name)
+    result = doctest.testmod(module, optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)
+    assert result.failed == 0 and result.attempted > 0, name

@@ -163,3 +163,57 @@ def test_randomization_refuses_bad_arguments():
                          ({"joint_sets": []}, "joint_sets"), ({"weak_range": 0.5}, "weak_range")):
         with pytest.raises(ValueError, match=name):
             FaultRandomization(**kwargs)
+
+
+# ---------------------------------------------------------------- friction in the randomisation
+def _friction(env):
+    """(N, 3, 2): each robot's arm-joint dry friction and damping."""
+    out = []
+    for m in env.base_env.sim.models:
+        dofs = [m.jnt_dofadr[j] for j in range(m.njnt) if m.jnt_type[j] == 3]  # the hinges: the arm's joints
+        out.append(np.stack([m.dof_frictionloss[dofs], m.dof_damping[dofs]], -1))
+    return np.stack(out)
+
+
+def test_friction_draws_are_off_by_default_and_the_default_stream_is_unchanged():
+    env = TransformedEnv(FreeFloatingEnv(num_envs=4, seed=0), FaultRandomization(seed=3))
+    env.reset()
+    assert np.all(_friction(env) == 0)  # the nominal robot has no joint friction, and none is drawn
+    # the generator's stream as before the friction option (so bsac-dr runs repeat): per robot,
+    # weak? -> 3 fractions, failure? -> a joint set and T1
+    rng, gears, masks = np.random.default_rng(3), [], []
+    for _ in range(4):
+        gears.append(rng.uniform(0.5, 1.0, 3) if rng.random() < 0.5 else np.ones(3))
+        mask = np.zeros(3, bool)
+        if rng.random() < 0.5:
+            mask[list(((0,), (1,), (2,), (0, 1, 2))[rng.integers(4)])] = True
+            rng.integers(5, 16)
+        masks.append(mask)
+    assert np.allclose(_gears(env), np.stack(gears)) and np.array_equal(env.transform.fail_mask.numpy(), np.stack(masks))
+    env = TransformedEnv(FreeFloatingEnv(num_envs=4, seed=0), FaultRandomization(seed=3, friction_prob=1.0))
+    env.reset()
+    f = _friction(env)
+    assert np.all((f[..., 0] > 0) & (f[..., 0] <= 0.15)) and np.all((f[..., 1] > 0) & (f[..., 1] <= 0.75))
+    assert len(np.unique(f[..., 0])) == f[..., 0].size  # each robot and joint its own draw
+
+
+def test_friction_redraws_from_nominal_and_slows_the_arm():
+    env = TransformedEnv(FreeFloatingEnv(num_envs=3, seed=0),
+                         FaultRandomization(weak_prob=0.0, failure_prob=0.0, friction_prob=1.0,
+                                            frictionloss_range=(0.1, 0.1), damping_range=(0.5, 0.5), seed=0))
+    for _ in range(3):  # resets set nominal + draw, never add up
+        env.reset()
+        assert np.allclose(_friction(env), [0.1, 0.5])
+    plain = TransformedEnv(FreeFloatingEnv(num_envs=3, seed=0), FaultRandomization(weak_prob=0.0, failure_prob=0.0, seed=0))
+    plain.reset()
+    push = torch.full((3, 3), 0.3)
+    a = env.step(env.reset().set("action", push))["next", "observation"]
+    b = plain.step(plain.reset().set("action", push))["next", "observation"]
+    assert not torch.allclose(a, b)  # the same command moves the rubbing arm otherwise
+
+
+def test_friction_arguments_are_checked():
+    for kwargs, name in (({"friction_prob": 2.0}, "friction_prob"), ({"frictionloss_range": (0.2, 0.1)}, "frictionloss_range"),
+                         ({"damping_range": (-1.0, 0.5)}, "damping_range"), ({"damping_range": "ab"}, "damping_range")):
+        with pytest.raises(ValueError, match=name):
+            FaultRandomization(**kwargs)

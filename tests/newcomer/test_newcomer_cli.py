@@ -11,7 +11,9 @@ from _recipes import load_recipe
 ROOT = Path(__file__).resolve().parents[2]
 HYDRA_APPS = {"bsac_freefloating"}
 OTHERS = {"teleop_live", "evaluate_long_delay"}  # not covered here: the live link's and the long-delay study's scripts
-SCRIPTS = sorted(p.stem for p in (ROOT / "recipes").glob("*.py") if p.stem not in HYDRA_APPS | OTHERS)
+#: The recipes' shared modules (imported by the scripts, never run): recipes/utils.py, the schema, run folders.
+MODULES = {"utils", "train_config", "run_folder"}
+SCRIPTS = sorted(p.stem for p in (ROOT / "recipes").glob("*.py") if p.stem not in HYDRA_APPS | OTHERS | MODULES)
 
 
 class _Stop(Exception):
@@ -47,6 +49,8 @@ def _actions(parser, prefix=""):
 
 def test_every_script_is_listed():
     assert {"evaluate", "render_rollout", "sb3_sac_delayed", "plot_run", "delay_transfer"} <= set(SCRIPTS)
+    for name in MODULES:  # a module, not a script: nothing runs it
+        assert '__name__ == "__main__"' not in (ROOT / "recipes" / f"{name}.py").read_text(), name
 
 
 @pytest.mark.parametrize("name", SCRIPTS)

@@ -13,7 +13,7 @@ from _recipes import load_recipe
 from torchrl_teleop import pretrained
 from torchrl_teleop.controllers import DelayedJacobianController, PredictiveController
 from torchrl_teleop.experiment import DelayConfig, make_env
-from torchrl_teleop.train_config import compose_config, validate
+from train_config import compose_config, validate
 
 
 @pytest.fixture(scope="module")

@@ -38,7 +38,7 @@ def test_a_fault_randomised_grid_names_its_run_folders():
     g = gs.grid_config("long_delay_dr")
     assert g["algorithms"] == ["bsac-dr"] and not g["sac"]
     folders = {c[3].as_posix() for c in gs.cells(Path(g["root"]), g["seeds"], g["scenarios"], g["algorithms"], g["sac"])}
-    from torchrl_teleop.train_config import compose_config, run_dir
+    from train_config import compose_config, run_dir
 
     assert run_dir(compose_config(["+grid=long_delay_dr", "delay=r-32", "seed=2"])).as_posix() in folders
 

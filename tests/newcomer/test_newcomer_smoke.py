@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 from _recipes import load_recipe
 
-from torchrl_teleop.train_config import compose_config, run_dir, validate
+from train_config import compose_config, run_dir, validate
 
 ROOT = Path(__file__).resolve().parents[2]
 

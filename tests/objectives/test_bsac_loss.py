@@ -304,7 +304,7 @@ def test_updater_matches_reference_over_steps(adam):
         torch.testing.assert_close(p, q, rtol=0, atol=1e-5)
     for p, q in zip(loss.qvalue_network.param_list(), ref.stacked(ref.critics)):
         torch.testing.assert_close(p, q, rtol=0, atol=1e-5)
-    _, target = loss._param_lists()
+    _, target = loss.critic_param_lists()
     for p, q in zip(target, ref.stacked(ref.targets)):
         torch.testing.assert_close(p, q, rtol=0, atol=1e-5)
     torch.testing.assert_close(loss.log_alpha, ref.log_alpha, rtol=0, atol=1e-6)
@@ -401,7 +401,7 @@ def test_target_network_moves_by_tau():
     tau = 0.1
     loss = _make_loss()
     updater = BSACUpdater(loss, lr=1e-2, tau=tau)
-    online, target = loss._param_lists()
+    online, target = loss.critic_param_lists()
     before = [t.clone() for t in target]
     assert all(torch.equal(t, p) for t, p in zip(before, online))  # targets start as copies
     updater.update(_make_td(), noise=_noise())
@@ -415,7 +415,7 @@ def test_target_network_moves_by_tau():
 def test_torchrl_soft_update_works_on_the_loss():
     loss = _make_loss()
     updater = SoftUpdate(loss, tau=0.25)
-    online, target = loss._param_lists()
+    online, target = loss.critic_param_lists()
     with torch.no_grad():
         for p in online:
             p.add_(1.0)
@@ -684,7 +684,7 @@ def test_gamma_through_make_value_estimator():
     td, noise = _make_td(), _noise()
     ref = Reference(loss, lr=1e-3, tau=0.01)
     loss.make_value_estimator(ValueEstimators.TD0, gamma=0.5)
-    assert loss.gamma == 0.5 and float(loss.value_estimator.gamma) == 0.5
+    assert loss.gamma == 0.5 and loss.value_estimator is None  # the target is computed inline (Eq. 24)
     ref.gamma = 0.5
     _, lq, _ = ref.losses(td, noise)
     torch.testing.assert_close(_losses(loss, td, noise)["loss_qvalue"], lq.detach(), rtol=0, atol=1e-5)

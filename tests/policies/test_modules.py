@@ -104,8 +104,8 @@ def test_list_ensemble_fallback():
 @pytest.mark.parametrize(
     "call, match",
     [
-        (lambda: make_critic(0, 3), "obs_dim must be a positive int"),
-        (lambda: make_critic(37, 3, num_nets=0), "num_nets must be a positive int"),
+        (lambda: make_critic(0, 3), r"obs_dim must be an integer >= 1"),
+        (lambda: make_critic(37, 3, num_nets=0), r"num_nets must be an integer >= 1"),
         (lambda: make_critic(37, 3, hidden=(256, -1)), "hidden must be a non-empty sequence of positive ints"),
         (lambda: make_actor("x", 4, Composite(obs=_spec())), "Composite without an 'action' entry"),
         (lambda: EnsembleQNet.from_modules([mlp(7, 1, (4,)), mlp(7, 1, (5,))], obs_dim=5), "identical layer shapes"),

@@ -13,7 +13,7 @@ from torchrl_teleop.envs import FreeFloatingEnv
 from torchrl_teleop.experiment import DelayConfig, make_env
 from torchrl_teleop.modules import make_actor
 from torchrl_teleop.policies import save_policy
-from torchrl_teleop.train_config import compose_config, run_dir, scenario_name, validate
+from train_config import compose_config, run_dir, scenario_name, validate
 
 ld = load_recipe("evaluate_long_delay")
 

@@ -3,11 +3,12 @@ evaluations stay on the nominal robot; the run has a folder of its own."""
 
 from __future__ import annotations
 
+import pytest
 import torch
 from _recipes import load_recipe
 
 from torchrl_teleop.experiment import DelayConfig, evaluate, load_policy
-from torchrl_teleop.train_config import compose_config, run_dir
+from train_config import compose_config, run_dir
 
 SMALL = ["env.num_envs=2", "collector.frames_per_batch=50", "collector.init_random_frames=200", "optim.batch_size=32",
          "network.hidden=32", "eval.every=200", "eval.episodes=2", "eval.final_episodes=2", "run.checkpoint_every=200",
@@ -18,6 +19,12 @@ def test_run_folder_of_its_own():
     cfg = compose_config(["env.randomize_faults=true", "delay=c-32", "+grid=long_delay"])
     assert run_dir(cfg).as_posix() == "results/long_delay/c-32/bsac-dr-s0"
     assert run_dir(compose_config(["env.randomize_faults=true"])).as_posix() == "runs/bsac-dr-c-6-s0"
+    # friction added to the draws: a variant of its own (the long_delay_drf grid)
+    cfg = compose_config(["delay=c-64", "+grid=long_delay_drf"])
+    assert cfg.env.randomize_faults and cfg.env.randomize_friction
+    assert run_dir(cfg).as_posix() == "results/long_delay/c-64/bsac-drf-s0"
+    with pytest.raises(ValueError, match="env.randomize_friction=true needs env.randomize_faults=true"):
+        run_dir(compose_config(["env.randomize_friction=true"]))
 
 
 def test_training_robots_are_faulty_and_the_evaluation_is_not(tmp_path):

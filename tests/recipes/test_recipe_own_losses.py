@@ -11,7 +11,7 @@ from _recipes import load_recipe
 
 from torchrl_teleop.experiment import DelayConfig, evaluate, load_policy
 from torchrl_teleop.objectives import ADSACLoss, VDPOLoss
-from torchrl_teleop.train_config import compose_config, validate
+from train_config import compose_config, validate
 
 SMALL = ["env.num_envs=2", "collector.frames_per_batch=50", "collector.init_random_frames=100", "optim.batch_size=32",
          "network.hidden=32", "eval.every=150", "eval.episodes=2", "eval.final_episodes=2", "run.checkpoint_every=100",

@@ -8,7 +8,8 @@ import pytest
 import torch
 
 from torchrl_teleop import pretrained
-from torchrl_teleop.transforms import BaseMass, CommInterruption, ObservationNoise, PacketLoss, PeriodicJointFailure
+from torchrl_teleop.envs import BaseMass
+from torchrl_teleop.transforms import CommInterruption, ObservationNoise, PacketLoss, PeriodicJointFailure
 from _recipes import load_recipe
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -15,7 +15,7 @@ from torchrl_teleop.envs import FreeFloatingEnv
 from torchrl_teleop.experiment import make_env
 from torchrl_teleop.modules import make_actor
 from torchrl_teleop.policies import load_policy, save_policy
-from torchrl_teleop.run_folder import RunLock
+from run_folder import RunLock
 
 IN_DIM = 37 + 6 * 3 + 1
 
@@ -133,7 +133,7 @@ ALIASES = "\n".join(["a0: &a0 [x, x, x, x, x, x, x, x, x]"]
 def test_yaml_aliases_in_a_run_config_are_refused_before_expansion(tmp_path, text):
     """Nested aliases expand exponentially (a 1 kB file, 9^7 nodes: minutes); they are
     refused from the token stream, before any expansion or schema check."""
-    from torchrl_teleop.train_config import load_run_config
+    from train_config import load_run_config
 
     (tmp_path / "config.yaml").write_text(text)
     t = time.time()
@@ -143,7 +143,7 @@ def test_yaml_aliases_in_a_run_config_are_refused_before_expansion(tmp_path, tex
 
 
 def test_an_oversized_or_far_linked_run_config_is_refused(tmp_path):
-    from torchrl_teleop.train_config import load_run_config
+    from train_config import load_run_config
 
     (tmp_path / "config.yaml").write_text("algorithm: bsac\n# " + "x" * (2 << 20) + "\n")
     with pytest.raises(ValueError, match="config.yaml is larger than"):
@@ -217,7 +217,7 @@ def test_delay_wrapper_seeds_are_integers_of_any_size():
 
 
 def test_run_threads_is_bounded_by_the_cores(tmp_path):
-    from torchrl_teleop.train_config import compose_config, validate
+    from train_config import compose_config, validate
 
     cfg = compose_config([f"run.threads={100_000}", f"run.out_dir={tmp_path / 'x'}"])
     with pytest.raises(ValueError, match=rf"run.threads=100000 .* allowed values: 1..{os.cpu_count()}"):
@@ -226,7 +226,7 @@ def test_run_threads_is_bounded_by_the_cores(tmp_path):
 
 
 def test_a_deeply_nested_eval_json_is_one_clear_error(tmp_path):
-    from torchrl_teleop.run_folder import read_json
+    from run_folder import read_json
 
     (tmp_path / "eval.json").write_text("[" * 100_000 + "]" * 100_000)
     with pytest.raises(ValueError, match="eval.json is not valid JSON"):

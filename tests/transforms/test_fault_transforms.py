@@ -9,12 +9,10 @@ from torchrl.data import Bounded, Categorical, Composite, LazyTensorStorage, Rep
 from torchrl.envs import Compose, EnvBase, SerialEnv, TransformedEnv
 
 from _transform_base import Case, TransformBase, mock_env
-from torchrl_teleop.envs import FreeFloatingEnv
+from torchrl_teleop.envs import BaseMass, BaseMassDecay, FreeFloatingEnv
 from torchrl_teleop.transforms import (
     ActionDelay,
     ActionNoise,
-    BaseMass,
-    BaseMassDecay,
     CommInterruption,
     ObservationDelay,
     ObservationNoise,
@@ -584,11 +582,11 @@ class TestDownlinkFaults:
         (BaseMass, dict(mass=30.0, scale_inertia="yes"), r"scale_inertia='yes' must be True or False"),
         (BaseMassDecay, dict(percent=100.0), r"percent=100\.0 must be a finite number in \[0, 100\)"),
         (BaseMassDecay, dict(percent=-1), r"percent=-1 must be a finite number in \[0\.0, 100\.0\]"),
-        (BaseMassDecay, dict(percent=2, every=0), r"every=0 must be an integer >= 1"),
+        (BaseMassDecay, dict(percent=2, every=0), r"every must be an integer >= 1, got 0"),
         (BaseMassDecay, dict(percent=2, mass=-5.0), r"mass=-5\.0"),
-        (PeriodicJointFailure, dict(duration=21, period=20), r"duration=21 must be an integer in \[0, 20\]"),
-        (PeriodicJointFailure, dict(duration=5, period=0), r"period=0 must be an integer >= 1"),
-        (PeriodicJointFailure, dict(duration=5.0), r"duration=5\.0 must be an integer"),
+        (PeriodicJointFailure, dict(duration=21, period=20), r"duration must be an integer in \[0, 20\], got 21"),
+        (PeriodicJointFailure, dict(duration=5, period=0), r"period must be an integer >= 1, got 0"),
+        (PeriodicJointFailure, dict(duration=5.0), r"duration must be an integer .*got 5\.0"),
         (PeriodicJointFailure, dict(duration=5, joints=[-1]), r"joints=\[-1\] must hold 0-based joint indices"),
         (PeriodicJointFailure, dict(duration=5, joints=[0, 0]), r"names a joint twice"),
         (PeriodicJointFailure, dict(duration=5, joints="1"), r"joints='1' must be None"),
@@ -597,8 +595,8 @@ class TestDownlinkFaults:
         (ObservationNoise, dict(std=float("inf")), r"std=inf"),
         (PacketLoss, dict(prob=-0.2), r"prob=-0\.2 must be a finite number in \[0\.0, 1\.0\]"),
         (PacketLoss, dict(prob=True), r"prob=True"),
-        (CommInterruption, dict(duration=25, period=20), r"duration=25 must be an integer in \[0, 20\]"),
-        (CommInterruption, dict(duration=5, period=-1), r"period=-1 must be an integer >= 1"),
+        (CommInterruption, dict(duration=25, period=20), r"duration must be an integer in \[0, 20\], got 25"),
+        (CommInterruption, dict(duration=5, period=-1), r"period must be an integer >= 1, got -1"),
     ],
 )
 def test_bad_input(cls, kwargs, match):
@@ -673,5 +671,6 @@ def test_robot_faults_live_beside_the_env():
     import torchrl_teleop.transforms as transforms
     import torchrl_teleop.transforms.faults as faults
 
-    assert transforms.BaseMass is envs.BaseMass and faults.BaseMassDecay is envs.BaseMassDecay
+    # one owner: the robot-side faults are envs' (transforms imports nothing of envs)
+    assert not hasattr(transforms, "BaseMass") and not hasattr(faults, "BaseMassDecay")
     assert envs.BaseMass.__module__ == "torchrl_teleop.envs.faults"

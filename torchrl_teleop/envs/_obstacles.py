@@ -2,7 +2,7 @@
 
 The Gymnasium front end (``FreeFloating-v0``) resolves its ``obstacles`` argument here so
 that ``gymnasium.make`` never imports torch; :data:`OBSTACLE_LAYOUTS` is the same table as
-``torchrl_teleop.envs.OBSTACLE_LAYOUTS`` (``tests/test_gym_registration.py`` checks it).
+``torchrl_teleop.envs.OBSTACLE_LAYOUTS`` (``tests/envs/test_gym_registration.py`` checks it).
 """
 
 from __future__ import annotations

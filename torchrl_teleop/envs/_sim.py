@@ -9,11 +9,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from importlib import resources
 from pathlib import Path
 
 import mujoco
 import numpy as np
+
+from torchrl_teleop._checks import check_choice, check_positive
+from torchrl_teleop._data import data_dir
 
 MODES = ("free-floating", "fixed-base")
 MODEL_FILES = {"free-floating": "free_floating.xml", "fixed-base": "fixed_base.xml"}
@@ -24,28 +26,11 @@ OBS_DIM = {"free-floating": 2 * N_JOINTS + 31, "fixed-base": 2 * N_JOINTS + 19}
 
 def model_dir() -> Path:
     """The folder holding the MJCF files (``envs/`` in a checkout, package data in a wheel)."""
-    try:
-        # str() of a namespace package's MultiplexedPath is not a path: ask for a file in it.
-        path = Path(str(resources.files("torchrl_teleop._mjcf").joinpath("free_floating.xml"))).parent
-        if (path / "free_floating.xml").exists():
-            return path
-    except (ModuleNotFoundError, TypeError):
-        pass
-    path = Path(__file__).resolve().parents[2] / "envs"
-    if not (path / "free_floating.xml").exists():
-        raise FileNotFoundError(f"FreeFloating MJCF files not found (looked in {path})")
+    path = data_dir("torchrl_teleop._mjcf", "envs", "free_floating.xml")
+    if path is None:
+        raise FileNotFoundError("FreeFloating MJCF files not found (in the package data torchrl_teleop._mjcf or "
+                                f"{Path(__file__).resolve().parents[2] / 'envs'})")
     return path
-
-
-def _check_choice(name, value, allowed):
-    if value not in allowed:
-        raise ValueError(f"{name}={value!r} is not supported; allowed values: {list(allowed)}")
-
-
-def _check_positive(name, value, strict=True):
-    ok = value > 0 if strict else value >= 0
-    if not (isinstance(value, (int, float)) and math.isfinite(value) and ok):
-        raise ValueError(f"{name}={value!r} must be a {'positive' if strict else 'non-negative'} finite number")
 
 
 def rotmat_to_rpy(mat: np.ndarray) -> np.ndarray:
@@ -96,8 +81,8 @@ class SimConfig:
     reward: RewardWeights = field(default_factory=RewardWeights)
 
     def validate(self):
-        _check_choice("mode", self.mode, MODES)
-        _check_choice("integrator", self.integrator, ("RK4", "Euler", "implicit", "implicitfast"))
+        check_choice("mode", self.mode, MODES)
+        check_choice("integrator", self.integrator, ("RK4", "Euler", "implicit", "implicitfast"))
         if not (isinstance(self.num_envs, int) and self.num_envs >= 1):
             raise ValueError(f"num_envs={self.num_envs!r} must be an integer >= 1")
         if not (isinstance(self.physics_threads, int) and self.physics_threads >= 1):
@@ -109,10 +94,10 @@ class SimConfig:
         for name, val in vars(self.reward).items():
             if isinstance(val, bool) or not (isinstance(val, (int, float)) and math.isfinite(val)):
                 raise ValueError(f"{name}={val!r} must be a finite number")
-        _check_positive("timestep", self.timestep)
-        _check_positive("success_threshold", self.success_threshold)
-        _check_positive("q_noise", self.q_noise, strict=False)
-        _check_positive("qvel_noise", self.qvel_noise, strict=False)
+        check_positive("timestep", self.timestep)
+        check_positive("success_threshold", self.success_threshold)
+        check_positive("q_noise", self.q_noise, strict=False)
+        check_positive("qvel_noise", self.qvel_noise, strict=False)
         for name in ("target_center", "target_half_range"):
             v = getattr(self, name)
             if len(v) != 3:

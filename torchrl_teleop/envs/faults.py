@@ -5,8 +5,7 @@ and joint friction (:class:`JointFriction`).
 
 They change the simulated robot's physics, so they live beside the env they
 act on: the base env must have ``set_base_mass`` (and ``base_mass`` for the
-decay), as :class:`~torchrl_teleop.envs.FreeFloatingEnv` has. They also import
-from ``torchrl_teleop.transforms`` (the old place).
+decay), as :class:`~torchrl_teleop.envs.FreeFloatingEnv` has.
 
 Example (Table III, a 30 kg base under delay 6)::
 
@@ -27,7 +26,8 @@ from torchrl.data import Composite, Unbounded
 from torchrl.envs.batched_envs import BatchedEnvBase
 from torchrl.envs.transforms import Transform, TransformedEnv
 
-from torchrl_teleop.transforms.faults import _check_float, _check_int, _check_joints, _ClockMixin, _JointFailure, _reset_ids
+from torchrl_teleop._checks import check_float, check_int, check_joints
+from torchrl_teleop.transforms.fault_base import ClockMixin, JointFailureBase, reset_ids
 
 __all__ = ["ActuatorGain", "BaseMass", "BaseMassDecay", "FaultRandomization", "JointFriction", "MIN_MASS_FRACTION"]
 
@@ -113,7 +113,7 @@ class BaseMass(Transform):
 
     def __init__(self, mass: float, scale_inertia: bool = True):
         super().__init__()
-        self.mass = _check_float("mass", mass, 0.0, low_open=True)
+        self.mass = check_float("mass", mass, 0.0, low_open=True)
         if not isinstance(scale_inertia, bool):
             raise ValueError(f"scale_inertia={scale_inertia!r} must be True or False")
         self.scale_inertia = scale_inertia
@@ -137,7 +137,7 @@ class BaseMass(Transform):
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
         robot = self._robot()
-        ids = _reset_ids(self, tensordict, tensordict_reset.batch_size)
+        ids = reset_ids(self, tensordict, tensordict_reset.batch_size)
         _set_base_mass(robot, self.mass, ids, self.scale_inertia)
         return tensordict_reset
 
@@ -149,7 +149,7 @@ class BaseMass(Transform):
         return f"{type(self).__name__}(mass={self.mass}, scale_inertia={self.scale_inertia})"
 
 
-class BaseMassDecay(_ClockMixin, Transform):
+class BaseMassDecay(ClockMixin, Transform):
     """Reduces the base mass by ``percent`` % of its current value every
     ``every`` steps of an episode (Table X: m = 2, 4, 6 % every 10 steps, fuel
     consumption); the inertia scales alike. Each env restarts from the nominal
@@ -213,12 +213,12 @@ class BaseMassDecay(_ClockMixin, Transform):
         mass_key="base_mass",
     ):
         super().__init__()
-        self.percent = _check_float("percent", percent, 0.0, 100.0)
+        self.percent = check_float("percent", percent, 0.0, 100.0)
         if self.percent >= 100.0:
             raise ValueError(f"percent={percent!r} must be a finite number in [0, 100) (a mass must stay > 0)")
-        self.every = _check_int("every", every, 1)
-        self.mass = None if mass is None else _check_float("mass", mass, 0.0, low_open=True)
-        self.min_mass = None if min_mass is None else _check_float("min_mass", min_mass, 0.0, low_open=True)
+        self.every = check_int("every", every, 1)
+        self.mass = None if mass is None else check_float("mass", mass, 0.0, low_open=True)
+        self.min_mass = None if min_mass is None else check_float("min_mass", min_mass, 0.0, low_open=True)
         if self.mass is not None and self.min_mass is not None and self.min_mass > self.mass:
             raise ValueError(f"min_mass={min_mass!r} must not exceed mass={mass!r}")
         if not isinstance(scale_inertia, bool):
@@ -263,7 +263,7 @@ class BaseMassDecay(_ClockMixin, Transform):
             self._current = self._nominal.clone()
             ids = None
         else:
-            ids = _reset_ids(self, tensordict, tensordict_reset.batch_size)
+            ids = reset_ids(self, tensordict, tensordict_reset.batch_size)
         if ids is None:
             self._current = self._nominal.clone()
         else:
@@ -334,7 +334,7 @@ class _ModelFault(Transform):
 
     def __init__(self, joints=None):
         super().__init__()
-        self.joints = _check_joints(joints)
+        self.joints = check_joints(joints)
         self._nominal: dict[int, dict[str, np.ndarray]] = {}
 
     def clone(self):
@@ -368,7 +368,7 @@ class _ModelFault(Transform):
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
         models = _robot_models(self)
-        ids = _reset_ids(self, tensordict, tensordict_reset.batch_size)
+        ids = reset_ids(self, tensordict, tensordict_reset.batch_size)
         for i in range(len(models)) if ids is None else ids:
             self.apply_to(models[i])
         return tensordict_reset
@@ -403,7 +403,7 @@ class ActuatorGain(_ModelFault):
 
     def __init__(self, fraction: float, joints=None):
         super().__init__(joints)
-        self.fraction = _check_float("fraction", fraction, 0.0, low_open=True)
+        self.fraction = check_float("fraction", fraction, 0.0, low_open=True)
 
     def _rows(self, model) -> np.ndarray:
         joint_ids = super()._rows(model)
@@ -440,8 +440,8 @@ class JointFriction(_ModelFault):
 
     def __init__(self, frictionloss: float = 0.0, damping: float = 0.0, joints=None):
         super().__init__(joints)
-        self.frictionloss = _check_float("frictionloss", frictionloss, 0.0)
-        self.damping = _check_float("damping", damping, 0.0)
+        self.frictionloss = check_float("frictionloss", frictionloss, 0.0)
+        self.damping = check_float("damping", damping, 0.0)
 
     def _rows(self, model) -> np.ndarray:
         return np.array([model.jnt_dofadr[j] for j in super()._rows(model)])
@@ -455,7 +455,7 @@ class JointFriction(_ModelFault):
 
 
 # ================================================================ domain randomisation over those faults
-class FaultRandomization(_ClockMixin, _JointFailure):
+class FaultRandomization(ClockMixin, JointFailureBase):
     """Domain randomisation over the faults that break a nominal-model predictor:
     at every reset (partial resets included) each robot draws its own
 
@@ -470,8 +470,8 @@ class FaultRandomization(_ClockMixin, _JointFailure):
     - **joint friction** (off by default): with probability ``friction_prob``, each
       joint gets dry friction uniform in ``frictionloss_range`` (N m) and viscous
       damping uniform in ``damping_range`` (N m s/rad) on top of its nominal values
-      (as :class:`JointFriction`). With ``friction_prob=0`` nothing is drawn for it,
-      so the other draws are the same as without the option.
+      (as :class:`JointFriction`). With ``friction_prob=0`` (the default) nothing
+      is drawn for it: the draws are those of the transform before the option.
 
     A policy trained under it (``env.randomize_faults=true`` in the recipe) meets,
     episode after episode, robots whose motion the nominal model does not predict.
@@ -513,23 +513,23 @@ class FaultRandomization(_ClockMixin, _JointFailure):
                  friction_prob: float = 0.0, frictionloss_range=(0.0, 0.15), damping_range=(0.0, 0.75),
                  action_key="action", clock_key="fault_clock", failed_key="joint_failed"):
         super().__init__(None, action_key=action_key, failed_key=failed_key)
-        self.weak_prob = _check_float("weak_prob", weak_prob, 0.0, 1.0)
-        self.failure_prob = _check_float("failure_prob", failure_prob, 0.0, 1.0)
+        self.weak_prob = check_float("weak_prob", weak_prob, 0.0, 1.0)
+        self.failure_prob = check_float("failure_prob", failure_prob, 0.0, 1.0)
         lo, hi = self._pair("weak_range", weak_range)
         if not (lo > 0 and lo <= hi):
             raise ValueError(f"weak_range={weak_range!r} must be (low, high) with 0 < low <= high")
         self.weak_range = (float(lo), float(hi))
-        self.period = _check_int("period", period, 1)
+        self.period = check_int("period", period, 1)
         lo, hi = self._pair("failure_durations", failure_durations)
-        self.failure_durations = (_check_int("failure_durations[0]", lo, 0, self.period),
-                                  _check_int("failure_durations[1]", hi, 0, self.period))
+        self.failure_durations = (check_int("failure_durations[0]", lo, 0, self.period),
+                                  check_int("failure_durations[1]", hi, 0, self.period))
         if self.failure_durations[0] > self.failure_durations[1]:
             raise ValueError(f"failure_durations={failure_durations!r} must be (low, high) with low <= high")
         sets = ((0,), (1,), (2,), (0, 1, 2)) if joint_sets is None else joint_sets
         if isinstance(sets, (str, bytes)) or not hasattr(sets, "__len__") or len(sets) == 0:
             raise ValueError(f"joint_sets={joint_sets!r} must be a non-empty sequence of joint sets")
-        self.joint_sets = tuple(_check_joints(s) for s in sets)
-        self.friction_prob = _check_float("friction_prob", friction_prob, 0.0, 1.0)
+        self.joint_sets = tuple(check_joints(s) for s in sets)
+        self.friction_prob = check_float("friction_prob", friction_prob, 0.0, 1.0)
         self.frictionloss_range = self._range("frictionloss_range", frictionloss_range)
         self.damping_range = self._range("damping_range", damping_range)
         self.seed = seed
@@ -610,7 +610,7 @@ class FaultRandomization(_ClockMixin, _JointFailure):
 
     def _reset(self, tensordict, tensordict_reset):
         models = _robot_models(self)
-        ids = _reset_ids(self, tensordict, tensordict_reset.batch_size)
+        ids = reset_ids(self, tensordict, tensordict_reset.batch_size)
         n_joints = self._action_shape(tensordict_reset)[-1]
         self._draw(models, range(len(models)) if ids is None or self.gains is None else ids, n_joints)
         self._clock_reset(tensordict, tensordict_reset)

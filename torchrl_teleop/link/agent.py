@@ -195,7 +195,9 @@ def make_controller(spec: str, link) -> _Controller:
     ``"zero"`` (zero torque). The history ``K`` of a policy is its own; a
     controller's is the link's (``d_o + xi_o + d_a + xi_a``)."""
     from torchrl_teleop.controllers import DelayedJacobianController, JacobianLaw, PredictiveController
-    from torchrl_teleop.experiment import POLICY_KEY, DelayConfig, load_policy
+    from torchrl_teleop.algorithms import POLICY_KEY
+    from torchrl_teleop.env_factory import DelayConfig
+    from torchrl_teleop.policies import load_policy
     from torchrl_teleop.policies import policy_history
 
     delay = link.delay_config()

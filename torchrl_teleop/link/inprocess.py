@@ -6,7 +6,7 @@ one batch seeded with ``seed``, under the transforms that simulate the link
 (:func:`~torchrl_teleop.link.model.in_process_transforms`), with
 ``torch.manual_seed(seed)`` before the first reset, exactly as
 ``evaluation.evaluate`` does; for a link that ``DelayConfig`` describes, its
-result is ``evaluation.evaluate``'s (``tests/test_link_agent.py`` checks it).
+result is ``evaluation.evaluate``'s (``tests/link/test_link_agent.py`` checks it).
 
 A policy whose window ``K`` is shorter than the link needs (the shipped c-6
 policy, ``K = 6``, under r-6, which needs 9) is refused by AugmentState. It can

@@ -58,15 +58,15 @@ from __future__ import annotations
 import csv
 import math
 import random
-import re
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
+
+from torchrl_teleop.scenarios import parse_scenario
 
 __all__ = ["T_M", "Direction", "LinkConfig", "in_process_transforms", "load_trace", "paired_draws"]
 
 #: The control step of FreeFloating (s).
 T_M = 0.04
-_NAMED = re.compile(r"^([cr])-(\d+)$")
 
 
 def load_trace(path) -> list[float]:
@@ -194,10 +194,7 @@ class LinkConfig:
         the delay model names them, with optional downlink ``loss`` and
         ``blackout``, uplink loss, and a downlink ``trace_ms`` that replaces
         the downlink's delay."""
-        m = _NAMED.match(name)
-        if not m:
-            raise ValueError(f"link={name!r}: expected 'c-<d>' or 'r-<d>' (e.g. c-6, r-6)")
-        kind, d = m.group(1), int(m.group(2))
+        kind, d = parse_scenario(name, arg="link")
         d_o, d_a = d // 2, d - d // 2
         xi = d // 2 if kind == "r" else 0
         down = Direction(d_o, jitter=xi, loss=loss, blackout=blackout, trace_ms=trace_ms, trace_stride=trace_stride)
@@ -251,7 +248,7 @@ class LinkConfig:
     def delay_config(self, history: int | None = None):
         """The :class:`~torchrl_teleop.experiment.DelayConfig` of this link (for a
         trace: ``d_o`` its smallest delay, ``xi_o`` the rest)."""
-        from torchrl_teleop.experiment import DelayConfig
+        from torchrl_teleop.env_factory import DelayConfig
 
         lo_o, hi_o = self.downlink.step_range(self.T_m)
         lo_a, hi_a = self.uplink.step_range(self.T_m)

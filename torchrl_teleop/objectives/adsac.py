@@ -56,255 +56,22 @@ computation with the auxiliary actor and the critics both on the true state
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import torch
-import torch.nn.functional as F
 from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import ProbabilisticTensorDictSequential, TensorDictModule
+from tensordict.nn import ProbabilisticTensorDictSequential
 from tensordict.utils import NestedKey
 from torch import nn
 
-from torchrl.envs.utils import ExplorationType, set_exploration_type
-from torchrl.modules import TanhNormal
-from torchrl.modules.distributions.utils import rsample_and_log_prob
-from torchrl.objectives.common import LossModule
-from torchrl.objectives.utils import ValueEstimators
 
+from torchrl_teleop._checks import check_positive
 from torchrl_teleop.objectives.bsac import BSACLoss
+from torchrl_teleop.objectives.keyed import KeyedLoss, check_actor, sample_generic, sample_tanh_gaussian, tanh_gaussian_parts
 
 __all__ = ["ADSACLoss"]
 
-_LOG_2 = math.log(2.0)
-_HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
-
-
-# ------------------------------------------------------------------ helpers
-def _tanh_gaussian_parts(actor: ProbabilisticTensorDictSequential):
-    """(loc/scale network, low, high) of a make_actor-style actor, or None.
-
-    The actor must be a TensorDictModule mapping one key to ``loc, scale``
-    followed by a ``TanhNormal`` head without ``tanh_loc``.
-    """
-    mods = list(actor.module) if isinstance(actor.module, nn.ModuleList) else []
-    if len(mods) != 2:
-        return None
-    net, head = mods
-    dist_cls = getattr(head, "distribution_class", None)
-    kwargs = dict(getattr(head, "distribution_kwargs", {}) or {})
-    if (
-        not isinstance(net, TensorDictModule)
-        or dist_cls is not TanhNormal
-        or list(net.out_keys) != list(head.in_keys)
-        or getattr(head, "dist_keys", None) not in (["loc", "scale"], ("loc", "scale"))
-        or kwargs.pop("tanh_loc", False)
-        or kwargs.pop("event_dims", 1) != 1
-        or set(kwargs) - {"low", "high", "upscale", "safe_tanh"}
-    ):
-        return None
-    low = torch.as_tensor(kwargs.get("low", -1.0), dtype=torch.float32)
-    high = torch.as_tensor(kwargs.get("high", 1.0), dtype=torch.float32)
-    return net.module, low, high
-
-
-def _sample_tanh_gaussian(loc, scale, mid, half, noise):
-    """a = mid + half * tanh(loc + scale * noise) and log pi(a), as BSACLoss computes them."""
-    if noise is None:
-        noise = torch.randn_like(loc)
-    u = torch.addcmul(loc, scale, noise)
-    action = torch.addcmul(mid, half, torch.tanh(u))
-    per_dim = 2.0 * (u + F.softplus(-2.0 * u)) - scale.log() - 0.5 * noise.square()
-    const = loc.shape[-1] * (_HALF_LOG_2PI + 2.0 * _LOG_2) + half.log().sum()
-    return action, per_dim.sum(-1) - const
-
-
-def _sample_generic(actor, key, x):
-    td = TensorDict({key: x}, batch_size=x.shape[:-1])
-    with set_exploration_type(ExplorationType.RANDOM):
-        dist = actor.get_dist(td)
-    action, log_prob = rsample_and_log_prob(dist)
-    return action, log_prob.reshape(x.shape[:-1])
-
-
-def _check_actor(name: str, actor) -> NestedKey:
-    if not isinstance(actor, ProbabilisticTensorDictSequential):
-        raise ValueError(
-            f"{name} must be a ProbabilisticTensorDictSequential (e.g. a torchrl ProbabilisticActor "
-            f"from make_actor), got {type(actor).__name__}"
-        )
-    keys = list(actor.in_keys)
-    if len(keys) != 1:
-        raise ValueError(f"{name} must read exactly one key (the loss feeds it its input under it), got in_keys={keys}")
-    return keys[0]
-
-
-def _positive_float(name: str, value) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
-        raise ValueError(f"{name} must be a float > 0, got {value!r}")
-    return float(value)
-
-
-class _KeyedLoss(LossModule):
-    """Key handling shared by ADSACLoss and VDPOLoss (BSACLoss's convention).
-
-    Subclasses set ``NEXT_KEYS`` (read from ``"next"``, given relative to it),
-    ``OPTIONAL_KEYS`` (``None`` switches them off) and ``READ_KEYS`` (the
-    names whose full paths ``in_keys`` lists, in order).
-    """
-
-    NEXT_KEYS: tuple[str, ...] = ()
-    OPTIONAL_KEYS: tuple[str, ...] = ("applied_action", "valid")
-    READ_KEYS: tuple[str, ...] = ()
-    default_value_estimator = ValueEstimators.TD0
-    SUPPORTED_VALUE_ESTIMATORS = (ValueEstimators.TD0,)
-
-    def _check_key(self, name: str, key) -> NestedKey:
-        ok = isinstance(key, str) or (isinstance(key, tuple) and len(key) > 0 and all(isinstance(k, str) for k in key))
-        if not ok:
-            raise ValueError(f"key {name} must be a str or a non-empty tuple of str, got {key!r}")
-        if isinstance(key, tuple) and len(key) == 1:
-            key = key[0]
-        if name in self.NEXT_KEYS and (key == "next" or (isinstance(key, tuple) and key[0] == "next")):
-            rel = key[1:] if isinstance(key, tuple) else ()
-            rel = rel[0] if len(rel) == 1 else rel
-            raise ValueError(
-                f"key {name}={key!r} is a full path, but {name} is read from the 'next' step and given "
-                f"relative to it (as torchrl's SACLoss takes reward='reward'): pass {name}={rel!r}."
-            )
-        return key
-
-    def set_keys(self, **kwargs) -> None:
-        """Set the tensordict keys (see ``_AcceptedKeys``); keys of the ``"next"`` step relative to it.
-
-        ``valid=None`` disables the row mask and ``applied_action=None`` makes
-        ``action`` the command that acted; ``None`` for any other key restores
-        its default.
-        """
-        allowed = [f.name for f in fields(self._AcceptedKeys)]
-        for name, value in kwargs.items():
-            if name not in allowed:
-                raise ValueError(f"{name} is not an accepted key; accepted keys are {allowed}")
-            if value is None and name not in self.OPTIONAL_KEYS:
-                value = getattr(self.default_keys(), name)
-            if value is not None:
-                value = self._check_key(name, value)
-            setattr(self.tensor_keys, name, value)
-        self._in_keys = None
-
-    def _full_key(self, name: str) -> NestedKey | None:
-        key = getattr(self.tensor_keys, name)
-        if key is None or name not in self.NEXT_KEYS:
-            return key
-        return ("next", *key) if isinstance(key, tuple) else ("next", key)
-
-    def _acting_key(self) -> NestedKey:
-        return self._full_key("applied_action") or self._full_key("action")
-
-    @property
-    def in_keys(self):
-        if self._in_keys is None:
-            keys = [self._acting_key() if n == "acting" else self._full_key(n) for n in self.READ_KEYS]
-            keys.append(self._full_key("done"))
-            if self.tensor_keys.valid is not None:
-                keys.append(self._full_key("valid"))
-            self._in_keys = list(dict.fromkeys(k for k in keys if k is not None))
-        return self._in_keys
-
-    @in_keys.setter
-    def in_keys(self, values):
-        self._in_keys = values
-
-    def _get(self, td: TensorDictBase, name: str) -> torch.Tensor:
-        key = self._acting_key() if name == "acting" else self._full_key(name)
-        value = td.get(key, None)
-        if value is None:
-            shown = name
-            if name == "acting":
-                shown = "applied_action" if self.tensor_keys.applied_action is not None else "action"
-            raise KeyError(
-                f"{type(self).__name__} reads {shown}={key!r}, which the tensordict lacks; "
-                "see docs/keys.md, docs/algorithms.md and set_keys()"
-            )
-        return value
-
-    def _valid(self, td: TensorDictBase) -> torch.Tensor | None:
-        if self.tensor_keys.valid is None:
-            return None
-        return self._get(td, "valid").reshape(-1)
-
-    def _named_groups(self) -> list[tuple[str, list[nn.Parameter], str]]:
-        """(group name, parameters, which lr) for :meth:`param_groups`; per subclass."""
-        raise NotImplementedError
-
-    def param_groups(
-        self,
-        lr: float = 3e-4,
-        *,
-        actor_lr: float | None = None,
-        critic_lr: float | None = None,
-        alpha_lr: float | None = None,
-    ) -> list[dict]:
-        """Named parameter groups for one ``torch.optim.Adam(loss.param_groups(...))``.
-
-        Every parameter of the loss is in exactly one group; group names follow
-        :class:`~torchrl_teleop.objectives.BSACUpdater` ("actor", "critic",
-        "alpha") plus this loss's second actor. ``actor_lr`` applies to both
-        actors, ``critic_lr`` to the critics, ``alpha_lr`` to the temperatures
-        (no "alpha" group with ``fixed_alpha``); each defaults to ``lr``.
-        """
-        rates = {"lr": _positive_float("lr", lr)}
-        for name, value in (("actor_lr", actor_lr), ("critic_lr", critic_lr), ("alpha_lr", alpha_lr)):
-            rates[name] = rates["lr"] if value is None else _positive_float(name, value)
-        return [{"name": name, "params": params, "lr": rates[which]} for name, params, which in self._named_groups() if params]
-
-    @staticmethod
-    def _weights(valid: torch.Tensor | None, dtype) -> torch.Tensor | None:
-        if valid is None:
-            return None
-        w = valid.to(dtype)
-        return w / w.sum().clamp_min(1.0)
-
-    @staticmethod
-    def _mean_valid(v: torch.Tensor, weights: torch.Tensor | None) -> torch.Tensor:
-        return v.mean() if weights is None else torch.dot(v, weights)
-
-    # The critic and its target live in the inner BSACLoss; they are exposed
-    # here under the names torchrl's SoftUpdate looks for.
-    def _setup_inner_sac(self, name: str, inner: BSACLoss) -> None:
-        inner._has_update_associated["qvalue_network"] = True  # the outer loss owns the update
-        setattr(self, name, inner)
-        self.__dict__["_sac_name"] = name
-        self.target_qvalue_network_params = inner.target_qvalue_network_params
-        self._has_update_associated["qvalue_network"] = False
-
-    @property
-    def _sac(self) -> BSACLoss:
-        return self._modules[self.__dict__["_sac_name"]]
-
-    @property
-    def qvalue_network(self) -> nn.Module:
-        return self._sac.qvalue_network
-
-    @property
-    def qvalue_network_params(self) -> TensorDict:
-        """The online critic parameters (the source of the target's soft update)."""
-        return self._sac.qvalue_network_params
-
-    @property
-    def gamma(self) -> float:
-        return self._sac.gamma
-
-    def make_value_estimator(self, value_type: ValueEstimators | None = None, **hyperparams):
-        """Only TD(0) (``make_value_estimator(ValueEstimators.TD0, gamma=...)`` sets the discount)."""
-        if self.__dict__.get("_sac_name") not in self._modules:  # not set up yet
-            return self
-        self._sac.make_value_estimator(value_type, **hyperparams)
-        self.value_type = ValueEstimators.TD0
-        return self
-
-
-# ------------------------------------------------------------------ the loss
-class ADSACLoss(_KeyedLoss):
+class ADSACLoss(KeyedLoss):
     """AD-SAC: a delay-free auxiliary SAC whose critics train the long-delay actor.
 
     Args:
@@ -438,12 +205,12 @@ class ADSACLoss(_KeyedLoss):
     ) -> None:
         self._in_keys = None
         super().__init__()
-        self._actor_in_key = _check_actor("actor_network", actor_network)
-        _check_actor("aux_actor_network", aux_actor_network)
+        self._actor_in_key = check_actor("actor_network", actor_network)
+        check_actor("aux_actor_network", aux_actor_network)
         if actor_network is aux_actor_network:
             raise ValueError("actor_network and aux_actor_network must be two different networks")
-        alpha_init = _positive_float("alpha_init", alpha_init)
-        aux_alpha_init = alpha_init if aux_alpha_init is None else _positive_float("aux_alpha_init", aux_alpha_init)
+        alpha_init = check_positive("alpha_init", alpha_init)
+        aux_alpha_init = alpha_init if aux_alpha_init is None else check_positive("aux_alpha_init", aux_alpha_init)
         if action_spec is None:
             action_spec = getattr(actor_network, "spec", None)
             if action_spec is None:
@@ -465,7 +232,7 @@ class ADSACLoss(_KeyedLoss):
         self.fixed_alpha = fixed_alpha
         self.num_qvalue_nets = num_qvalue_nets
 
-        parts = _tanh_gaussian_parts(actor_network)
+        parts = tanh_gaussian_parts(actor_network)
         self.__dict__["_policy_net"] = None
         if parts is not None:
             net, low, high = parts
@@ -511,9 +278,9 @@ class ADSACLoss(_KeyedLoss):
         """a ~ pi(. | x) (reparametrised) and log pi(a | x) for the long-delay actor."""
         net = self._policy_net
         if net is None:
-            return _sample_generic(self.actor_network, self._actor_in_key, x)
+            return sample_generic(self.actor_network, self._actor_in_key, x)
         loc, scale = net(x)
-        return _sample_tanh_gaussian(loc, scale, self._action_mid, self._action_half, noise)
+        return sample_tanh_gaussian(loc, scale, self._action_mid, self._action_half, noise)
 
     # ------------------------------------------------------------- the math
     def forward(self, tensordict: TensorDictBase, *, noise: torch.Tensor | None = None) -> TensorDictBase:
@@ -542,7 +309,7 @@ class ADSACLoss(_KeyedLoss):
 
         # Auxiliary (delay-free) SAC: BSACLoss with actor and critic on s.
         td_error = []
-        loss_aux_actor, loss_qvalue, loss_aux_alpha, aux_alpha, aux_entropy = self._sac._losses(
+        loss_aux_actor, loss_qvalue, loss_aux_alpha, aux_alpha, aux_entropy = self._sac.loss_terms(
             s, s_next, s, s_next, action, reward, terminated, valid, noise=noise[:2], td_error=td_error
         )
 
@@ -553,7 +320,7 @@ class ADSACLoss(_KeyedLoss):
         log_alpha = self.log_alpha
         alpha = log_alpha.detach().exp()
         new_action, log_prob = self._sample(x, noise[2])
-        online, _ = self._sac._param_lists()
+        online, _ = self._sac.critic_param_lists()
         q_pi = self.qvalue_network.functional([p.detach() for p in online], s, new_action).amin(0).squeeze(-1)
         loss_actor = self._mean_valid(alpha * log_prob - q_pi, weights)
         mean_log_prob = self._mean_valid(log_prob.detach(), weights)

@@ -42,12 +42,14 @@ from torchrl.objectives.common import LossModule
 from torchrl.objectives.utils import ValueEstimators
 from torchrl.objectives.value import TD0Estimator
 
-from torchrl_teleop.modules import EnsembleQNet, ListEnsemble, as_ensemble
+from torchrl_teleop._checks import check_positive
+from torchrl_teleop.algorithms import BSAC_LOSS_ALGORITHMS
+from torchrl_teleop.modules import as_ensemble
 
 __all__ = ["ALGORITHMS", "BSACLoss", "bsac_keys"]
 
-#: The algorithms :func:`bsac_keys` knows, all trained by :class:`BSACLoss`.
-ALGORITHMS = ("bsac", "sacas", "mapping", "sac")
+#: The algorithms :func:`bsac_keys` knows, all trained by :class:`BSACLoss` (algorithms.py's table).
+ALGORITHMS = BSAC_LOSS_ALGORITHMS
 
 _LOSS_FUNCTIONS = ("l2", "smooth_l1")
 _LOG_2 = math.log(2.0)
@@ -164,7 +166,7 @@ class BSACLoss(LossModule):
 
     Discount: ``make_value_estimator(ValueEstimators.TD0, gamma=...)`` (the
     ``gamma`` argument is a shortcut for it) sets the gamma of the TD(0)
-    target. ``forward`` writes the per-row TD error ``max_i |Q_i(b, a) - y|``
+    target, which the loss computes itself (it has no value estimator). ``forward`` writes the per-row TD error ``max_i |Q_i(b, a) - y|``
     under the ``priority`` key of the input tensordict (``"td_error"``), so a
     ``PrioritizedReplayBuffer`` can ``update_tensordict_priority`` it.
 
@@ -288,8 +290,7 @@ class BSACLoss(LossModule):
             )
         if isinstance(num_qvalue_nets, bool) or not isinstance(num_qvalue_nets, int) or num_qvalue_nets < 1:
             raise ValueError(f"num_qvalue_nets must be an int >= 1, got {num_qvalue_nets!r}")
-        if not isinstance(alpha_init, (int, float)) or isinstance(alpha_init, bool) or not alpha_init > 0:
-            raise ValueError(f"alpha_init must be a float > 0, got {alpha_init!r}")
+        check_positive("alpha_init", alpha_init)
         if not isinstance(fixed_alpha, bool):
             raise ValueError(f"fixed_alpha must be True or False, got {fixed_alpha!r}")
         if loss_function not in _LOSS_FUNCTIONS:
@@ -399,7 +400,15 @@ class BSACLoss(LossModule):
         """The online critic parameters (the source of the target's soft update)."""
         return TensorDict.from_module(self.qvalue_network, as_module=True)
 
-    def _param_lists(self) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+    def declare_target_updater(self) -> None:
+        """Tells torchrl's LossModule that the target critic has an updater (an
+        updater of this library, :class:`~torchrl_teleop.objectives.BSACUpdater`,
+        or torchrl's ``SoftUpdate``), so that using the target raises no warning."""
+        self._has_update_associated["qvalue_network"] = True
+
+    def critic_param_lists(self) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+        """(online, target): the critic's parameters and their target copies, in
+        the same order (what a soft update pairs); cached."""
         # Cached under a "_cache" name: LossModule drops those on .to()/_apply.
         cached = self.__dict__.get("_cache_param_lists")
         if cached is None:
@@ -463,22 +472,25 @@ class BSACLoss(LossModule):
         self._in_keys = values
 
     def make_value_estimator(self, value_type: ValueEstimators | None = None, **hyperparams):
-        """Only TD(0) is supported: BSAC's target is the one-step soft Bellman backup.
+        """Sets the discount of BSAC's target; builds no estimator.
 
-        ``make_value_estimator(ValueEstimators.TD0, gamma=0.95)`` changes the
-        discount; a ``TD0Estimator`` instance is also accepted (its gamma is used).
+        BSAC's target is the one-step soft Bellman backup of Eq. 24, computed in
+        the loss itself on plain tensors (the critic reads the belief, the next
+        action comes from the actor on the augmented state, which no torchrl
+        estimator pairs), so the loss has no value estimator
+        (``loss.value_estimator`` is None). The torchrl call is kept for its
+        discount: ``make_value_estimator(ValueEstimators.TD0, gamma=0.95)``; a
+        ``TD0Estimator`` instance passes its gamma. Other estimators raise.
         """
         if value_type is None:
             value_type = ValueEstimators.TD0
         if isinstance(value_type, TD0Estimator):
             gamma = float(value_type.gamma)
-            estimator = value_type
         elif value_type in (ValueEstimators.TD0, TD0Estimator):
             unknown = set(hyperparams) - {"gamma", "device"}
             if unknown:
                 raise ValueError(f"make_value_estimator accepts gamma (and device), got {sorted(unknown)}")
             gamma = hyperparams.get("gamma", getattr(self, "gamma", 0.99))
-            estimator = None
         else:
             raise ValueError(
                 f"value_type must be ValueEstimators.TD0 (the only one BSACLoss supports), got {value_type!r}"
@@ -488,9 +500,7 @@ class BSACLoss(LossModule):
         if isinstance(gamma, bool) or not isinstance(gamma, (int, float)) or not 0.0 <= gamma <= 1.0:
             raise ValueError(f"gamma must be a float in [0, 1], got {gamma!r}")
         self.gamma = float(gamma)
-        if estimator is None:
-            estimator = TD0Estimator(gamma=self.gamma, value_network=None)
-        self._value_estimator = estimator
+        self._value_estimator = None
         self.value_type = ValueEstimators.TD0
         return self
 
@@ -526,8 +536,10 @@ class BSACLoss(LossModule):
         action, log_prob = rsample_and_log_prob(dist)
         return action, log_prob.reshape(x.shape[:-1])
 
-    def _read(self, td: TensorDictBase) -> tuple:
-        """The input tensors, flattened to (N, d) rows; read once per update."""
+    def read_inputs(self, td: TensorDictBase) -> tuple:
+        """The input tensors of :meth:`loss_terms`, flattened to (N, d) rows:
+        (x, next_x, belief, next_belief, action, reward, terminated, valid); read
+        once per update. A missing key raises a KeyError naming it."""
         full = self.__dict__.get("_full_keys")
         if full is None:
             self._forward_value_estimator_keys()
@@ -562,7 +574,7 @@ class BSACLoss(LossModule):
             valid,
         )
 
-    def _losses(self, x, next_x, belief, next_belief, action, reward, terminated, valid, noise=None, td_error=None):
+    def loss_terms(self, x, next_x, belief, next_belief, action, reward, terminated, valid, noise=None, td_error=None):
         """The loss terms on plain tensors (the hot path of forward and of BSACUpdater.update).
 
         ``noise``: optional standard-normal draws of shape (2, N, A): [0] for the
@@ -574,7 +586,7 @@ class BSACLoss(LossModule):
         Returns (loss_actor, loss_qvalue, loss_alpha, alpha, entropy), scalars.
         """
         qnet = self.qvalue_network
-        online, target = self._param_lists()
+        online, target = self.critic_param_lists()
         if noise is None and self._policy_net is not None:
             noise = torch.randn(2, x.shape[0], action.shape[-1], device=x.device, dtype=x.dtype)
         elif noise is not None and noise.shape != (2, x.shape[0], action.shape[-1]):
@@ -633,8 +645,8 @@ class BSACLoss(LossModule):
                 pass deterministic (tests, comparisons).
         """
         td_error = []
-        loss_actor, loss_qvalue, loss_alpha, alpha, entropy = self._losses(
-            *self._read(tensordict), noise=noise, td_error=td_error
+        loss_actor, loss_qvalue, loss_alpha, alpha, entropy = self.loss_terms(
+            *self.read_inputs(tensordict), noise=noise, td_error=td_error
         )
         # The per-row priority, in the input's batch shape (torchrl's
         # PrioritizedReplayBuffer reads it back with update_tensordict_priority).

@@ -23,6 +23,7 @@ from __future__ import annotations
 import torch
 from tensordict import TensorDictBase
 
+from torchrl_teleop._checks import check_positive
 from torchrl_teleop.objectives.bsac import BSACLoss
 
 __all__ = ["BSACUpdater", "LossUpdater"]
@@ -35,12 +36,6 @@ def _check_tau(tau) -> float:
     if isinstance(tau, bool) or not isinstance(tau, (int, float)) or not 0.0 < tau <= 1.0:
         raise ValueError(f"tau must be a float in (0, 1], got {tau!r}")
     return float(tau)
-
-
-def _positive(name: str, value) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
-        raise ValueError(f"{name} must be a float > 0, got {value!r}")
-    return float(value)
 
 
 class BSACUpdater:
@@ -103,15 +98,15 @@ class BSACUpdater:
         _check_tau(tau)
         if adam not in _ADAM_IMPLS:
             raise ValueError(f"adam must be one of {_ADAM_IMPLS}, got {adam!r}")
-        lr = _positive("lr", lr)
+        lr = check_positive("lr", lr)
         self.loss = loss
         self.tau = float(tau)
         groups = [
-            {"params": list(loss.actor_network.parameters()), "lr": _positive("actor_lr", lr if actor_lr is None else actor_lr), "name": "actor"},
-            {"params": list(loss.qvalue_network.parameters()), "lr": _positive("critic_lr", lr if critic_lr is None else critic_lr), "name": "critic"},
+            {"params": list(loss.actor_network.parameters()), "lr": check_positive("actor_lr", lr if actor_lr is None else actor_lr), "name": "actor"},
+            {"params": list(loss.qvalue_network.parameters()), "lr": check_positive("critic_lr", lr if critic_lr is None else critic_lr), "name": "critic"},
         ]
         if not loss.fixed_alpha:
-            groups.append({"params": [loss.log_alpha], "lr": _positive("alpha_lr", lr if alpha_lr is None else alpha_lr), "name": "alpha"})
+            groups.append({"params": [loss.log_alpha], "lr": check_positive("alpha_lr", lr if alpha_lr is None else alpha_lr), "name": "alpha"})
         params = [p for g in groups for p in g["params"]]
         if adam == "auto":
             adam = "fused" if self._fused_ok(params) else "foreach"
@@ -122,7 +117,7 @@ class BSACUpdater:
         self._fast_adam = None  # built after the first step, see _adam_step
         # The updater owns the target update: silence torchrl's "no target
         # updater" warning the way SoftUpdate does.
-        loss._has_update_associated["qvalue_network"] = True
+        loss.declare_target_updater()
 
     @staticmethod
     def _fused_ok(params) -> bool:
@@ -194,7 +189,7 @@ class BSACUpdater:
     @torch.no_grad()
     def soft_update(self) -> None:
         """target <- target + tau * (online - target), for every critic tensor at once."""
-        online, target = self.loss._param_lists()
+        online, target = self.loss.critic_param_lists()
         torch._foreach_lerp_(target, online, self.tau)
 
     def update(self, tensordict: TensorDictBase, *, noise: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
@@ -211,7 +206,7 @@ class BSACUpdater:
             step changes it) and ``entropy`` (-mean log pi over valid rows).
         """
         loss = self.loss
-        loss_actor, loss_qvalue, loss_alpha, alpha, entropy = loss._losses(*loss._read(tensordict), noise=noise)
+        loss_actor, loss_qvalue, loss_alpha, alpha, entropy = loss.loss_terms(*loss.read_inputs(tensordict), noise=noise)
         for p in self._params:  # zero_grad(set_to_none=True), without its bookkeeping
             p.grad = None
         if loss_alpha.requires_grad:
@@ -276,7 +271,7 @@ class LossUpdater:
                              "(use BSACUpdater for BSACLoss)")
         tau = _check_tau(tau)
         self.loss = loss
-        self.optimizer = torch.optim.Adam(loss.param_groups(_positive("lr", lr), actor_lr=actor_lr))
+        self.optimizer = torch.optim.Adam(loss.param_groups(check_positive("lr", lr), actor_lr=actor_lr))
         self.target = SoftUpdate(loss, tau=tau)
 
     def update(self, td: TensorDictBase) -> dict:

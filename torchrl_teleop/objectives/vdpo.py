@@ -72,7 +72,7 @@ from tensordict.nn import NormalParamExtractor, ProbabilisticTensorDictSequentia
 from tensordict.utils import NestedKey
 from torch import nn
 
-from torchrl_teleop.objectives.adsac import _check_actor, _KeyedLoss, _tanh_gaussian_parts
+from torchrl_teleop.objectives.keyed import KeyedLoss, check_actor, tanh_gaussian_parts
 from torchrl_teleop.objectives.bsac import BSACLoss
 
 __all__ = ["VDPOLoss"]
@@ -80,7 +80,7 @@ __all__ = ["VDPOLoss"]
 
 def _split_actor(actor) -> tuple[nn.Module, nn.Linear, nn.Module, torch.Tensor, torch.Tensor]:
     """(encoder, output layer, loc/scale extractor, low, high) of a make_actor network."""
-    parts = _tanh_gaussian_parts(actor)
+    parts = tanh_gaussian_parts(actor)
     net = None if parts is None else parts[0]
     layers = list(net) if isinstance(net, nn.Sequential) else []
     if len(layers) < 3 or not isinstance(layers[-2], nn.Linear) or not isinstance(layers[-1], NormalParamExtractor):
@@ -99,7 +99,7 @@ def _gaussian_kl(loc, scale, ref_loc, ref_scale) -> torch.Tensor:
     return 0.5 * (var_ratio + mean_term - 1.0 - var_ratio.log()).sum(-1)
 
 
-class VDPOLoss(_KeyedLoss):
+class VDPOLoss(KeyedLoss):
     """VDPO: a delay-free reference SAC, a belief of the true state, and BC of the delayed policy.
 
     Args:
@@ -233,14 +233,14 @@ class VDPOLoss(_KeyedLoss):
     ) -> None:
         self._in_keys = None
         super().__init__()
-        _check_actor("actor_network", actor_network)
-        _check_actor("reference_actor_network", reference_actor_network)
+        check_actor("actor_network", actor_network)
+        check_actor("reference_actor_network", reference_actor_network)
         if actor_network is reference_actor_network:
             raise ValueError("actor_network and reference_actor_network must be two different networks")
         if not isinstance(bc_through_encoder, bool):
             raise ValueError(f"bc_through_encoder must be True or False, got {bc_through_encoder!r}")
         encoder, head, extractor, low, high = _split_actor(actor_network)
-        ref_parts = _tanh_gaussian_parts(reference_actor_network)
+        ref_parts = tanh_gaussian_parts(reference_actor_network)
         if ref_parts is None:
             raise ValueError(
                 "reference_actor_network must be a make_actor-style tanh-Gaussian actor "
@@ -343,7 +343,7 @@ class VDPOLoss(_KeyedLoss):
 
         # (1) The reference: delay-free SAC on the true state (BSACLoss's equations).
         td_error = []
-        loss_reference_actor, loss_qvalue, loss_alpha, alpha, entropy = self._sac._losses(
+        loss_reference_actor, loss_qvalue, loss_alpha, alpha, entropy = self._sac.loss_terms(
             s, s_next, s, s_next, action, reward, terminated, valid, noise=noise, td_error=td_error
         )
         weights = self._weights(valid, reward.dtype)

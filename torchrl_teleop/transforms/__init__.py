@@ -51,12 +51,3 @@ __all__ += [
     "CommInterruption",
 ]
 
-
-def __getattr__(name):
-    # The robot-side faults moved beside FreeFloatingEnv; importing them from
-    # here still works (without importing the simulator for the others).
-    if name in ("BaseMass", "BaseMassDecay"):
-        from torchrl_teleop.envs import faults as _robot_faults
-
-        return getattr(_robot_faults, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -16,7 +16,7 @@ from ._channel import COUNTER_NAMES
 INT64_MAX = torch.iinfo(torch.int64).max
 
 
-class _EnvStatefulTransform(Transform):
+class EnvStatefulTransform(Transform):
     """A transform whose state lives in per-env buffers of the transform.
 
     The queues of a delay link are ``(*batch, L, n)`` rings; keeping them in

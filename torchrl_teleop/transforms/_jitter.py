@@ -13,35 +13,9 @@ from collections.abc import Sequence
 
 import torch
 
-__all__ = ["JitterSampler", "UniformJitter", "ReplayJitter", "as_jitter", "check_int", "check_prob"]
+from torchrl_teleop._checks import check_int
 
-
-def check_int(name: str, value, *, low: int = 0) -> int:
-    """Returns ``value`` as an int, or raises a ValueError naming ``name``.
-
-    Booleans and floats are refused even when integral (``True`` or ``2.0``
-    as a delay is almost always a mistake in a config).
-    """
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
-        raise ValueError(
-            f"{name} must be an integer >= {low} (a number of control steps), "
-            f"got {value!r} of type {type(value).__name__}."
-        )
-    value = int(value)
-    if value < low:
-        raise ValueError(f"{name} must be an integer >= {low}, got {value}.")
-    return value
-
-
-def check_prob(name: str, value) -> float:
-    """Returns ``value`` as a float in ``[0, 1)``, or raises a ValueError naming ``name``.
-
-    Any real number type is accepted (``numpy.float32(0.5)`` from a config),
-    booleans are not.
-    """
-    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not (0.0 <= float(value) < 1.0):
-        raise ValueError(f"{name} must be a float in [0, 1), got {value!r}.")
-    return float(value)
+__all__ = ["JitterSampler", "UniformJitter", "ReplayJitter", "as_jitter"]
 
 
 class JitterSampler:

@@ -8,7 +8,7 @@ from torchrl.data import Bounded, Composite, Unbounded
 
 from ._channel import DelayChannel
 from ._common import (
-    _EnvStatefulTransform,
+    EnvStatefulTransform,
     bool_spec,
     check_action,
     check_order,
@@ -16,14 +16,16 @@ from ._common import (
     int_spec,
     write_counters,
 )
-from ._jitter import as_jitter, check_int, check_prob
+from torchrl_teleop._checks import check_int, check_prob
+
+from ._jitter import as_jitter
 from ._link import as_faults
 from ._state import LazyBuffers
 
 _INITIAL = ("zeros", "random")
 
 
-class ActionDelay(_EnvStatefulTransform):
+class ActionDelay(EnvStatefulTransform):
     """Delays the agent's commands by ``delay`` (+ jitter) control steps.
 
     The command ``a_t`` issued by the policy at step ``t`` (under the action

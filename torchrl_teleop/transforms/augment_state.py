@@ -6,8 +6,8 @@ import torch
 from tensordict import TensorDictBase, unravel_key
 from torchrl.data import Composite, Unbounded
 
-from ._common import _EnvStatefulTransform, bool_spec, check_action, feature_size, preceding_transforms
-from ._jitter import check_int
+from ._common import EnvStatefulTransform, bool_spec, check_action, feature_size, preceding_transforms
+from torchrl_teleop._checks import check_int
 from ._state import LazyBuffers
 from .action_delay import ActionDelay
 from .observation_delay import ObservationDelay
@@ -15,6 +15,30 @@ from .observation_delay import ObservationDelay
 
 #: The denominators of the age feature (see :class:`AugmentState`).
 AGE_SCALES = ("link", "history")
+
+
+def window_layout(max_age: int, max_lag: int, history: int | None = None) -> tuple[int, int, int]:
+    """``(K, required, A)`` of the augmented state on a link whose downlink ages
+    reach ``max_age`` (d_o + xi_o) and whose uplink lags reach ``max_lag``
+    (d_a + xi_a): the history K (``history``, else the required one), the required
+    ``d_o + xi_o + d_a + xi_a`` and the age cap ``A = K - (d_a + xi_a)``. The one
+    place that knows them (AugmentState, DelayConfig and the controllers read it).
+
+        >>> window_layout(16, 16), window_layout(3, 3, history=10)
+        ((32, 32, 16), (10, 6, 7))
+    """
+    required = max_age + max_lag
+    K = required if history is None else history
+    return K, required, K - max_lag
+
+
+def augmented_width(obs_dim: int, history: int, act_dim: int) -> int:
+    """The width of x_t: the observation, K commands and the age feature.
+
+        >>> augmented_width(37, 64, 3)
+        230
+    """
+    return obs_dim + history * act_dim + 1
 
 
 class _AugmentBuffers(LazyBuffers):
@@ -34,7 +58,7 @@ class _AugmentBuffers(LazyBuffers):
         self.xslots = list(self._buffers["xring"].unbind(0)) if self.allocated else []
 
 
-class AugmentState(_EnvStatefulTransform):
+class AugmentState(EnvStatefulTransform):
     """Builds ``x_t = (o_t, a_{t-K}, ..., a_{t-1}, age feature)`` (Eq. 13).
 
     ``o_t`` is the held delayed observation, ``a_{t-K}..a_{t-1}`` the policy's
@@ -168,17 +192,14 @@ class AugmentState(_EnvStatefulTransform):
         ad = next((t for t in reversed(before) if isinstance(t, ActionDelay)), None)
         down = od.max_age if od is not None else 0
         up = ad.max_lag if ad is not None else 0
-        required = down + up
-        history = self._history_arg
-        if history is None:
-            history = required
-        elif history < required:
+        history, required, age_cap = window_layout(down, up, self._history_arg)
+        if history < required:
             raise ValueError(
                 f"history={history} is too short for the delays before AugmentState: "
                 f"the window must cover d_o + xi_o + d_a + xi_a = {down} + {up} = "
                 f"{required} actions; pass history >= {required} (or None for {required})."
             )
-        return od, ad, up, history, required
+        return od, ad, up, history, required, age_cap
 
     def set_container(self, container) -> None:
         # Attached to a new parent (a clone on another env, an append): the
@@ -189,7 +210,7 @@ class AugmentState(_EnvStatefulTransform):
         # Check the history as soon as the chain is known (TransformedEnv
         # attaches its Compose, which attaches this transform), not at the
         # first reset, and reserve the initial commands the window needs.
-        _, ad, _, history, _ = self._delays()
+        _, ad, _, history, _, _ = self._delays()
         if ad is not None:
             ad.reserve_initial(history)
 
@@ -215,14 +236,14 @@ class AugmentState(_EnvStatefulTransform):
     def _resolve(self) -> None:
         """Reads the delays of the transforms before this one (through their
         public attributes only)."""
-        od, ad, up, history, required = self._delays()
+        od, ad, up, history, required, age_cap = self._delays()
         # Plain references, not child modules: the siblings belong to the
         # env's Compose (a clone of this transform must not carry them along).
         self.__dict__["_od"], self.__dict__["_ad"] = od, ad
         self._history = history
         self._required = required
         self.max_lag = up
-        self.age_cap = history - up
+        self.age_cap = age_cap
         if self._obs_keys_arg is not None:
             self.observation_keys = self._obs_keys_arg
         elif od is not None:
@@ -430,7 +451,7 @@ class AugmentState(_EnvStatefulTransform):
         if not dtype.is_floating_point:
             dtype = torch.get_default_dtype()
         self._dtype = dtype
-        self._n_x = n + self._history * n_act + 1
+        self._n_x = augmented_width(n, self._history, n_act)
         for key in (self.out_key, self.decision_key, self.decision_next_key):
             observation_spec[key] = Unbounded(
                 shape=(*batch_shape, self._n_x), dtype=dtype, device=device

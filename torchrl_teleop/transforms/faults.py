@@ -3,7 +3,7 @@
 
 The robot-side faults (:class:`~torchrl_teleop.envs.BaseMass`,
 :class:`~torchrl_teleop.envs.BaseMassDecay`) live beside FreeFloatingEnv in
-``torchrl_teleop.envs`` (they still import from here). The link faults
+``torchrl_teleop.envs`` (on the joint-failure base of :mod:`.fault_base`). The link faults
 (:class:`PacketLoss`, :class:`CommInterruption`) are :class:`LinkFault` s,
 given to a link as its ``fault`` argument.
 
@@ -49,17 +49,16 @@ Example (Table IV, joint 1 failing 10 of every 20 steps, under delay 6)::
 
 from __future__ import annotations
 
-import math
-import numbers
-from collections.abc import Sequence
 
 import torch
 from tensordict import TensorDictBase, unravel_key
-from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.data import Bounded, Composite, Unbounded
 from torchrl.envs.transforms import Compose, Transform
-from torchrl.envs.transforms.utils import _get_reset
+
+from torchrl_teleop._checks import check_float, check_int
 
 from ._common import flatten_transforms, preceding_transforms
+from .fault_base import ClockMixin, JointFailureBase
 from ._link import LinkFault
 from .observation_delay import ObservationDelay
 
@@ -72,174 +71,7 @@ __all__ = [
     "CommInterruption",
 ]
 
-INT64_MAX = torch.iinfo(torch.int64).max
-
-
-# ------------------------------------------------------------ argument checks
-def _check_int(name: str, value, low: int, high: int | None = None) -> int:
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < low or (high is not None and value > high):
-        rng = f">= {low}" if high is None else f"in [{low}, {high}]"
-        raise ValueError(f"{name}={value!r} must be an integer {rng}")
-    return int(value)
-
-
-def _check_float(name: str, value, low: float, high: float | None = None, *, low_open: bool = False) -> float:
-    ok = isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
-    if ok:
-        ok = (value > low if low_open else value >= low) and (high is None or value <= high)
-    if not ok:
-        lo = f"({low}" if low_open else f"[{low}"
-        hi = "inf)" if high is None else f"{high}]"
-        raise ValueError(f"{name}={value!r} must be a finite number in {lo}, {hi}")
-    return float(value)
-
-
-def _check_joints(joints) -> tuple[int, ...] | None:
-    """``None`` (every joint) or distinct 0-based joint indices."""
-    if joints is None:
-        return None
-    if isinstance(joints, int) and not isinstance(joints, bool):
-        joints = (joints,)
-    if not isinstance(joints, Sequence) or isinstance(joints, str) or len(joints) == 0:
-        raise ValueError(
-            f"joints={joints!r} must be None (every joint) or a non-empty sequence of 0-based joint indices"
-        )
-    out = []
-    for j in joints:
-        if isinstance(j, bool) or not isinstance(j, int) or j < 0:
-            raise ValueError(f"joints={joints!r} must hold 0-based joint indices (integers >= 0), got {j!r}")
-        out.append(int(j))
-    if len(set(out)) != len(out):
-        raise ValueError(f"joints={joints!r} names a joint twice")
-    return tuple(out)
-
-
-def _reset_ids(transform: Transform, tensordict: TensorDictBase | None, batch_size) -> list | None:
-    """The flat indices of the envs being reset, or None for all of them."""
-    if tensordict is None:
-        return None
-    reset_keys = transform.parent.reset_keys if transform.parent is not None else ["_reset"]
-    key = reset_keys[0]
-    if tensordict.get(key, None) is None:
-        return None
-    reset = _get_reset(key, tensordict).reshape(-1)
-    if bool(reset.all()):
-        return None
-    return reset.nonzero().squeeze(-1).tolist()
-
-
-class _ClockMixin:
-    """A per-env step counter in the tensordict: 0 at reset, t at the root of
-    row t, t + 1 in its ``"next"`` (as torchrl's StepCounter). Robot step t of
-    an env is the t-th step since that env's last reset."""
-
-    clock_key: tuple | str
-
-    def _clock_reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> torch.Tensor:
-        B = tensordict_reset.batch_size
-        zeros = torch.zeros((*B, 1), dtype=torch.int64, device=tensordict_reset.device)
-        old = tensordict.get(self.clock_key, None) if tensordict is not None else None
-        reset = None
-        if tensordict is not None and old is not None:
-            key = self.parent.reset_keys[0] if self.parent is not None else "_reset"
-            if tensordict.get(key, None) is not None:
-                reset = _get_reset(key, tensordict).reshape(*B, 1)
-        # Envs that are not reset keep their count (partial resets).
-        clock = zeros if reset is None else torch.where(reset, zeros, old.reshape(*B, 1))
-        tensordict_reset.set(self.clock_key, clock)
-        return clock
-
-    def _clock(self, tensordict: TensorDictBase) -> torch.Tensor:
-        clock = tensordict.get(self.clock_key, None)
-        if clock is None:
-            raise KeyError(
-                f"{type(self).__name__} needs the per-env step counter {self.clock_key!r} in the "
-                "tensordict (written at reset and at every step when the transform is in an env); "
-                "it is missing: reset the env before stepping, or set it when applying the transform "
-                "outside an env."
-            )
-        return clock
-
-    def _clock_spec(self, observation_spec: Composite) -> None:
-        B = observation_spec.shape
-        observation_spec[self.clock_key] = Bounded(
-            low=0, high=INT64_MAX, shape=(*B, 1), dtype=torch.int64, device=observation_spec.device
-        )
-
-
-# ================================================================ joint failures
-class _JointFailure(Transform):
-    """Zeroes the torque of failed joints in the command the robot executes.
-
-    The failure is an inverse transform on the action: placed before
-    ActionDelay in the Compose, its inverse runs after ActionDelay's and so
-    acts on the command that arrived at the robot (``"applied_action"`` stays
-    the command as received; ``"joint_failed"`` says which joints ignored it).
-    """
-
-    def __init__(self, joints, *, action_key="action", failed_key="joint_failed"):
-        joints = _check_joints(joints)
-        action_key = unravel_key(action_key)
-        super().__init__(in_keys_inv=[action_key], out_keys_inv=[action_key])
-        self.joints = joints
-        self.action_key = action_key
-        self.failed_key = None if failed_key is None else unravel_key(failed_key)
-
-    def _joint_mask(self, action: torch.Tensor) -> torch.Tensor:
-        n = action.shape[-1]
-        if self.joints is None:
-            return torch.ones(n, dtype=torch.bool, device=action.device)
-        bad = [j for j in self.joints if j >= n]
-        if bad:
-            raise ValueError(
-                f"joints={list(self.joints)} names joints {bad} but the action has {n} joints "
-                f"(allowed indices 0..{n - 1})"
-            )
-        mask = torch.zeros(n, dtype=torch.bool, device=action.device)
-        mask[list(self.joints)] = True
-        return mask
-
-    def _failed(self, tensordict: TensorDictBase, action: torch.Tensor) -> torch.Tensor:
-        raise NotImplementedError
-
-    def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
-        action = tensordict.get(self.action_key)
-        failed = self._failed(tensordict, action) & self._joint_mask(action)
-        tensordict.set(self.action_key, action.masked_fill(failed, 0.0))
-        if self.failed_key is not None:
-            # ``tensordict`` is the inverse's copy: it reaches this transform's
-            # _step, not the collected row.
-            tensordict.set(self.failed_key, failed)
-        return tensordict
-
-    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
-        if self.failed_key is not None:
-            failed = tensordict.get(self.failed_key, None)
-            if failed is None:
-                failed = torch.zeros(self._action_shape(next_tensordict), dtype=torch.bool, device=next_tensordict.device)
-            next_tensordict.set(self.failed_key, failed.clone())
-        return next_tensordict
-
-    def _action_shape(self, td: TensorDictBase):
-        return self.parent.full_action_spec[self.action_key].shape
-
-    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
-        if self.failed_key is not None:
-            shape = self._action_shape(tensordict_reset)
-            tensordict_reset.set(self.failed_key, torch.zeros(shape, dtype=torch.bool, device=tensordict_reset.device))
-        return tensordict_reset
-
-    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
-        if self.failed_key is not None:
-            spec = self.parent.full_action_spec[self.action_key]
-            self._joint_mask(spec.zero())  # bad joint indices fail when the env is built
-            observation_spec[self.failed_key] = Categorical(
-                2, shape=spec.shape, dtype=torch.bool, device=observation_spec.device
-            )
-        return observation_spec
-
-
-class PeriodicJointFailure(_ClockMixin, _JointFailure):
+class PeriodicJointFailure(ClockMixin, JointFailureBase):
     """The chosen joints apply zero torque during the first ``duration``
     steps of every ``period`` steps of an episode (Table IV: T0 = 20,
     T1 = 5, 10, 15; joint 1, 2, 3 or all three).
@@ -278,8 +110,8 @@ class PeriodicJointFailure(_ClockMixin, _JointFailure):
 
     def __init__(self, duration: int, period: int = 20, *, joints=None, action_key="action",
                  clock_key="fault_clock", failed_key="joint_failed"):
-        period = _check_int("period", period, 1)
-        duration = _check_int("duration", duration, 0, period)
+        period = check_int("period", period, 1)
+        duration = check_int("duration", duration, 0, period)
         super().__init__(joints, action_key=action_key, failed_key=failed_key)
         self.period, self.duration = period, duration
         self.clock_key = unravel_key(clock_key)
@@ -304,7 +136,7 @@ class PeriodicJointFailure(_ClockMixin, _JointFailure):
         return f"{type(self).__name__}(duration={self.duration}, period={self.period}, joints={self.joints})"
 
 
-class RandomJointFailure(_JointFailure):
+class RandomJointFailure(JointFailureBase):
     """Each chosen joint fails (zero torque) independently with probability
     ``prob`` at every step (Table V: q = 0.2, 0.5, 0.8).
 
@@ -325,7 +157,7 @@ class RandomJointFailure(_JointFailure):
     """
 
     def __init__(self, prob: float, *, joints=None, action_key="action", failed_key="joint_failed"):
-        prob = _check_float("prob", prob, 0.0, 1.0)
+        prob = check_float("prob", prob, 0.0, 1.0)
         super().__init__(joints, action_key=action_key, failed_key=failed_key)
         self.prob = prob
 
@@ -362,7 +194,7 @@ class ActionNoise(Transform):
     """
 
     def __init__(self, std: float, *, action_key="action"):
-        std = _check_float("std", std, 0.0)
+        std = check_float("std", std, 0.0)
         action_key = unravel_key(action_key)
         super().__init__(in_keys_inv=[action_key], out_keys_inv=[action_key])
         self.std = std
@@ -406,7 +238,7 @@ class ObservationNoise(Transform):
     """
 
     def __init__(self, std: float, *, in_keys=None):
-        std = _check_float("std", std, 0.0)
+        std = check_float("std", std, 0.0)
         if in_keys is None:
             in_keys = ["observation"]
         super().__init__(in_keys=in_keys, out_keys=in_keys)
@@ -540,7 +372,7 @@ class PacketLoss(_LinkFaultTransform):
 
     def __init__(self, prob: float):
         super().__init__()
-        self.prob = _check_float("prob", prob, 0.0, 1.0)
+        self.prob = check_float("prob", prob, 0.0, 1.0)
 
     def drop_mask(self, send_time):
         if self.prob <= 0.0:
@@ -581,8 +413,8 @@ class CommInterruption(_LinkFaultTransform):
 
     def __init__(self, duration: int, period: int = 20):
         super().__init__()
-        self.period = _check_int("period", period, 1)
-        self.duration = _check_int("duration", duration, 0, self.period)
+        self.period = check_int("period", period, 1)
+        self.duration = check_int("duration", duration, 0, self.period)
 
     def drop_mask(self, send_time):
         if self.duration == 0:
@@ -592,11 +424,3 @@ class CommInterruption(_LinkFaultTransform):
     def __repr__(self) -> str:
         return f"{type(self).__name__}(duration={self.duration}, period={self.period})"
 
-
-def __getattr__(name):
-    # The robot-side faults moved beside FreeFloatingEnv (torchrl_teleop.envs).
-    if name in ("BaseMass", "BaseMassDecay"):
-        from torchrl_teleop.envs import faults as _robot_faults
-
-        return getattr(_robot_faults, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -10,7 +10,7 @@ from torchrl.data import Composite, Unbounded
 
 from ._channel import DelayChannel
 from ._common import (
-    _EnvStatefulTransform,
+    EnvStatefulTransform,
     bool_spec,
     check_order,
     counters_spec,
@@ -18,11 +18,13 @@ from ._common import (
     int_spec,
     write_counters,
 )
-from ._jitter import as_jitter, check_int, check_prob
+from torchrl_teleop._checks import check_int, check_prob
+
+from ._jitter import as_jitter
 from ._link import as_faults
 
 
-class ObservationDelay(_EnvStatefulTransform):
+class ObservationDelay(EnvStatefulTransform):
     """Delays the observation by ``delay`` (+ jitter) control steps.
 
     The state ``s_k`` of step ``k`` is sent at ``k`` and arrives at

@@ -7,7 +7,7 @@ otherwise.
 
 Example:
     >>> import tempfile, pathlib
-    >>> from torchrl_teleop.run_folder import RunLock, folder_state
+    >>> from run_folder import RunLock, folder_state
     >>> d = pathlib.Path(tempfile.mkdtemp())
     >>> folder_state(d)
     ('empty', 0)

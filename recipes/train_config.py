@@ -10,7 +10,7 @@ random delay, d_a = d/2 and d_o = d/2 + U{0..d/2}), and each field can be overri
 on the command line (``delay=r-4 delay.obs_jitter=1``).
 
 Example:
-    >>> from torchrl_teleop.train_config import compose_config, validate, run_dir, scenario_name
+    >>> from train_config import compose_config, validate, run_dir, scenario_name
     >>> cfg = compose_config(["algorithm=sacas", "delay=r-4", "seed=2"])
     >>> validate(cfg).algorithm, cfg.delay.total, cfg.delay.obs_jitter
     ('sacas', 4, 2)
@@ -28,7 +28,7 @@ from typing import Any, Dict, Optional
 from omegaconf import MISSING, DictConfig, OmegaConf
 
 #: Where the recipe's ``config.yaml`` and its config groups (``grid/``) live.
-RECIPE_DIR = Path(__file__).resolve().parents[1] / "recipes"
+RECIPE_DIR = Path(__file__).resolve().parent
 #: The scenarios registered in the ``delay`` group.
 SCENARIO_DELAYS = (2, 4, 6, 8, 10, 12, 16, 32, 64)
 IF_EXISTS = ("error", "resume", "overwrite")
@@ -139,11 +139,12 @@ class TrainConfig:
 def scenario(kind: str, d: int) -> DelaySection:
     """The paper's scenario ``c-d`` (constant, d_o = d_a = d/2) or ``r-d`` (random:
     d_a = d/2, d_o = d/2 + U{0..d/2}, so r-2 has the xi = 1 of Fig. 3)."""
-    if kind == "c":
-        return DelaySection(total=d)
-    if kind == "r":
-        return DelaySection(total=d, obs_jitter=d // 2)
-    raise ValueError(f"scenario kind {kind!r} is not supported; allowed values: ['c', 'r']")
+    from torchrl_teleop.scenarios import scenario as delay_of
+
+    if kind not in ("c", "r"):
+        raise ValueError(f"scenario kind {kind!r} is not supported; allowed values: ['c', 'r']")
+    link = delay_of(f"{kind}-{d}")
+    return DelaySection(total=link.delay, obs_jitter=link.obs_jitter)
 
 
 def register_configs() -> None:
@@ -196,12 +197,12 @@ def _unknown_keys(cfg: DictConfig) -> list[str]:
 
 def validate(cfg: DictConfig) -> DictConfig:
     """Checks every value up front; raises ValueError naming the key and the allowed values."""
-    from torchrl_teleop.env_factory import check_algorithm
+    from torchrl_teleop.algorithms import check_algorithm
     from torchrl_teleop.envs import OBSTACLE_LAYOUTS
 
     unknown = _unknown_keys(cfg)
     if unknown:
-        raise ValueError(f"unknown key(s) {unknown}: not in the recipe's schema (torchrl_teleop.train_config.TrainConfig); "
+        raise ValueError(f"unknown key(s) {unknown}: not in the recipe's schema (recipes/train_config.py: TrainConfig); "
                          "check the spelling (python recipes/bsac_freefloating.py --cfg job lists every key)")
 
     check_algorithm(cfg.algorithm)
@@ -323,16 +324,11 @@ def scenario_name(cfg: DictConfig) -> str:
     name that spells the link out (``d6-o2-jo1-ja0``)."""
     if cfg.algorithm == "sac":
         return "none"
+    from torchrl_teleop.scenarios import link_name
+
     d = cfg.delay
-    obs = d.total // 2 if d.obs is None else d.obs
     tail = ("" if d.history is None else f"-K{d.history}") + ("" if d.age_scale == "link" else "-ageK")
-    if obs == d.total // 2 and d.action_jitter == 0 and d.initial == "zeros":
-        if d.obs_jitter == 0:
-            return f"c-{d.total}{tail}"
-        if d.obs_jitter == d.total // 2:
-            return f"r-{d.total}{tail}"
-    init = "" if d.initial == "zeros" else f"-{d.initial}"
-    return f"d{d.total}-o{obs}-jo{d.obs_jitter}-ja{d.action_jitter}{init}{tail}"
+    return link_name(d.total, d.obs, d.obs_jitter, d.action_jitter, d.initial) + tail
 
 
 def fault_label(randomize_faults: bool, randomize_friction: bool = False) -> str:

@@ -1,0 +1,38 @@
+"""The one table of the algorithms this library trains.
+
+- ``bsac``, ``sacas``, ``mapping``, ``sac`` (delay-free): one loss,
+  :class:`~torchrl_teleop.objectives.BSACLoss`, with other keys
+  (:func:`~torchrl_teleop.objectives.bsac_keys`, the table of docs/keys.md);
+- ``adsac``, ``vdpo``: losses of their own
+  (:class:`~torchrl_teleop.objectives.ADSACLoss`, :class:`~torchrl_teleop.objectives.VDPOLoss`),
+  on BSAC's env (the augmented state and the belief).
+
+    >>> from torchrl_teleop.algorithms import POLICY_KEY, check_algorithm
+    >>> POLICY_KEY[check_algorithm("vdpo")]
+    'augmented'
+    >>> check_algorithm("ppo")
+    Traceback (most recent call last):
+    ...
+    ValueError: algorithm='ppo' is not supported; allowed values: ['bsac', 'sacas', 'mapping', 'sac', 'adsac', 'vdpo']
+"""
+
+from __future__ import annotations
+
+__all__ = ["ALGORITHMS", "BSAC_LOSS_ALGORITHMS", "OWN_LOSS_ALGORITHMS", "POLICY_KEY", "check_algorithm"]
+
+#: The algorithms BSACLoss trains (the same loss, other keys).
+BSAC_LOSS_ALGORITHMS = ("bsac", "sacas", "mapping", "sac")
+#: The algorithms with a loss of their own.
+OWN_LOSS_ALGORITHMS = ("adsac", "vdpo")
+#: Every algorithm the recipe trains.
+ALGORITHMS = BSAC_LOSS_ALGORITHMS + OWN_LOSS_ALGORITHMS
+#: The key each algorithm's policy reads at deployment.
+POLICY_KEY = {"bsac": "augmented", "sacas": "augmented", "mapping": "observation", "sac": "observation",
+              "adsac": "augmented", "vdpo": "augmented"}
+
+
+def check_algorithm(algorithm: str, allowed=ALGORITHMS) -> str:
+    """``algorithm`` if it is one of ``allowed`` (default: every algorithm), else a ValueError naming them."""
+    if algorithm not in allowed:
+        raise ValueError(f"algorithm={algorithm!r} is not supported; allowed values: {list(allowed)}")
+    return algorithm
