@@ -25,6 +25,8 @@ from omegaconf import OmegaConf
 from run_folder import folder_state, read_json
 from train_config import fault_label
 
+from torchrl_teleop.scenarios import link_name
+
 RECIPES = Path(__file__).resolve().parent
 COMMIT_FILES = ("config.yaml", "metrics.csv", "train_metrics.csv", "eval.json")
 
@@ -50,9 +52,23 @@ def grid_config(grid: str = "fig5") -> dict:
                          bool(OmegaConf.select(cfg, "env.randomize_friction")))
     algorithms = [f"{a}{suffix}" for a in algorithms]
     launcher = OmegaConf.load(RECIPES / "hydra" / "launcher" / "local.yaml")
+    total = int(OmegaConf.select(cfg, "collector.total_frames") or 100_000)
+    if params.get("delay") is not None:
+        scenarios = listed("delay", ["c-6"])
+    else:  # one link, set in the grid's delay section (the bpql grid: d9-o5-jo0-ja0)
+        d = OmegaConf.select(cfg, "delay") or {}
+        scenarios = [link_name(int(d.get("total", 6)), d.get("obs"), int(d.get("obs_jitter", 0)),
+                               int(d.get("action_jitter", 0)), d.get("initial", "zeros"))]
+    # a swept config group of tasks (+grid/bpql: inverted_pendulum,half_cheetah): each task is a
+    # folder level of its own (train_config.env_dir), <root>/<env id>/<scenario>/...; the budget
+    # is the largest task's
+    for key in [k for k in params if str(k).startswith("+grid/")]:
+        tasks = [OmegaConf.load(RECIPES / "grid" / str(key)[len("+grid/"):] / f"{t}.yaml") for t in listed(key, [])]
+        scenarios = [f"{OmegaConf.select(t, 'env.id')}/{sc}" for t in tasks for sc in scenarios]
+        total = max([total, *(int(OmegaConf.select(t, "collector.total_frames") or 0) for t in tasks)])
     return {"name": path.stem, "path": path, "seeds": [int(x) for x in listed("seed", ["0"])],
-            "scenarios": listed("delay", ["c-6"]), "algorithms": [a for a in algorithms if a != "sac"],
-            "sac": "sac" in algorithms, "total_frames": int(OmegaConf.select(cfg, "collector.total_frames") or 100_000),
+            "scenarios": scenarios, "algorithms": [a for a in algorithms if a != "sac"],
+            "sac": "sac" in algorithms, "total_frames": total,
             "root": str(OmegaConf.select(cfg, "run.root") or "runs"),
             "parallel": int(OmegaConf.select(cfg, "hydra.launcher.n_jobs") or launcher.get("n_jobs", 1))}
 
@@ -119,7 +135,9 @@ def main(argv=None):
         for r in st["rows"]:
             if r["state"] == "done":
                 files = [r["dir"] / f for f in COMMIT_FILES if (r["dir"] / f).exists()]
-                if r["algorithm"] in ("bsac", "bsac-dr") and (r["dir"] / "policy.pt").exists():
+                # the policies of BSAC and its variants and of the losses of their own (the
+                # long-delay study evaluates them under every mismatch case)
+                if r["algorithm"].split("-")[0] in ("bsac", "adsac", "vdpo") and (r["dir"] / "policy.pt").exists():
                     files.append(r["dir"] / "policy.pt")
                 print("\n".join(str(f) for f in files))
         return st

@@ -41,6 +41,25 @@ def test_a_fault_randomised_grid_names_its_run_folders():
     from train_config import compose_config, run_dir
 
     assert run_dir(compose_config(["+grid=long_delay_dr", "delay=r-32", "seed=2"])).as_posix() in folders
+    g = gs.grid_config("long_delay_drf")
+    assert g["algorithms"] == ["bsac-drf"]
+    folders = {c[3].as_posix() for c in gs.cells(Path(g["root"]), g["seeds"], g["scenarios"], g["algorithms"], g["sac"])}
+    assert run_dir(compose_config(["+grid=long_delay_drf", "delay=c-64"])).as_posix() in folders
+
+
+def test_a_task_grid_has_a_folder_level_per_task():
+    """The bpql grid sweeps a config group of Gymnasium tasks on one link: its cells are
+    <root>/<env id>/<link>/<algorithm>-s<seed>, the folders the recipe writes."""
+    from train_config import compose_config, run_dir
+
+    g = gs.grid_config("bpql")
+    assert g["scenarios"] == ["InvertedPendulum-v5/d9-o5-jo0-ja0", "HalfCheetah-v5/d9-o5-jo0-ja0"]
+    assert g["algorithms"] == ["bsac", "sacas", "mapping"] and g["total_frames"] == 200_000
+    folders = {c[3].as_posix() for c in gs.cells(Path(g["root"]), g["seeds"], g["scenarios"], g["algorithms"], g["sac"])}
+    assert len(folders) == 18
+    for task in ("inverted_pendulum", "half_cheetah"):
+        cfg = compose_config(["+grid=bpql", f"+grid/bpql={task}", "algorithm=sacas", "seed=1"])
+        assert run_dir(cfg).as_posix() in folders
 
 
 def test_grid_status_lists_the_cells_of_the_grid_it_is_given(tmp_path, capsys):
