@@ -392,4 +392,8 @@ def cli(cfg: DictConfig) -> float | None:
 
 if __name__ == "__main__":
     os.environ[LAUNCHER_ENV] = str(os.getpid())  # the jobs of a grid end with this process
+    # A launcher's job processes (submitit, Ray) import this script's modules (train_config,
+    # run_folder, utils) by name when they unpickle the job: they find them on PYTHONPATH.
+    here = str(Path(__file__).resolve().parent)
+    os.environ["PYTHONPATH"] = os.pathsep.join([here, *filter(None, [os.environ.get("PYTHONPATH")])])
     cli()
