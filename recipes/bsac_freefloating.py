@@ -33,6 +33,7 @@ A folder that already holds a run is never overwritten silently: ``run.if_exists
 
 from __future__ import annotations
 
+import copy
 import math
 import os
 import sys
@@ -173,6 +174,18 @@ def train(cfg: DictConfig, out: Path, resume: bool) -> dict:
 
     if cfg.run.init_policy and ckpt is None:
         init_actor(actor, cfg.run.init_policy, algorithm, in_dim, hidden)
+    # optim.actor_polyak: the policy that is evaluated and shipped is a Polyak average of the
+    # actor (a slow copy that follows it), the actor itself collects and learns.
+    polyak = cfg.optim.actor_polyak
+    shipped = actor
+    if polyak > 0:
+        shipped = copy.deepcopy(actor)
+        if ckpt is not None:
+            if not isinstance(ckpt.get("actor_polyak"), dict):
+                raise ValueError(f"{ckpt_path}: optim.actor_polyak={polyak} but the checkpoint holds no averaged actor "
+                                 "(actor_polyak); it was written by a run without it")
+            shipped.load_state_dict(ckpt["actor_polyak"])
+        online_params, shipped_params = list(actor.parameters()), list(shipped.parameters())
     specs = row_specs(env, store_keys)
     check_memory(f"buffer.size={cfg.buffer.size}",
                  cfg.buffer.size * sum(math.prod(sh) * dt.itemsize for sh, dt in specs.values()))
@@ -234,7 +247,8 @@ def train(cfg: DictConfig, out: Path, resume: bool) -> dict:
         atomic_torch_save({"format": "torchrl-teleop-checkpoint/2", "loss": loss.state_dict(),
                            "optimizer": updater.optimizer.state_dict(), "frames": frames, "updates": updates,
                            "elapsed": elapsed, "buffer": buf, "buffer_cursor": int(rb.writer.state_dict()["_cursor"]),
-                           "torch_rng": torch.get_rng_state()}, ckpt_path)
+                           "torch_rng": torch.get_rng_state(),
+                           **({"actor_polyak": shipped.state_dict()} if polyak > 0 else {})}, ckpt_path)
 
     # On resume, the best so far comes from the logged evaluations.
     best = {"success": max((float(r[score]) for r in eval_log.rows if r.get(score)),
@@ -251,16 +265,16 @@ def train(cfg: DictConfig, out: Path, resume: bool) -> dict:
             best["success"] = eval_success
             paths.append(out / "policy_best.pt")
         for path in paths:
-            save_policy(path, actor.cpu() if device.type != "cpu" else actor, algorithm=algorithm,
+            save_policy(path, shipped.cpu() if device.type != "cpu" else shipped, algorithm=algorithm,
                         delay=delay, hidden=hidden, in_dim=in_dim, extra={"frames": frames, **policy_extra},
                         env=env_info)
-        actor.to(device)
+        shipped.to(device)
 
     def run_eval(episodes, seed):
-        actor.eval()
-        res = evaluate(actor.cpu() if device.type != "cpu" else actor, delay, algorithm, episodes=episodes, seed=seed,
+        shipped.eval()
+        res = evaluate(shipped.cpu() if device.type != "cpu" else shipped, delay, algorithm, episodes=episodes, seed=seed,
                        env_kwargs=env_kwargs, env_name=env_name, env_id=env_id)
-        actor.to(device).train()
+        shipped.to(device).train()
         return res
 
     ep_returns, ep_success, ep_lengths = [], [], []
@@ -298,6 +312,9 @@ def train(cfg: DictConfig, out: Path, resume: bool) -> dict:
                 if warmup and updates + i in (0, warmup):
                     freeze_actor(updates + i < warmup)
                 metrics = updater.update(rb.sample())
+                if polyak > 0:
+                    with torch.no_grad():
+                        torch._foreach_lerp_(shipped_params, online_params, 1.0 - polyak)
             updates += n_up
             win_updates += n_up
         collector.update_policy_weights_()

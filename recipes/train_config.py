@@ -81,6 +81,7 @@ class OptimSection:
     tau: float = 0.005
     alpha_init: float = 1.0
     actor_warmup: int = 0  # first updates that train the critic only (actor and alpha frozen): fine-tuning from run.init_policy
+    actor_polyak: float = 0.0  # > 0: evaluate and ship a Polyak average of the actor (rho per update: avg = rho avg + (1 - rho) actor); 0: the actor itself
 
 
 @dataclass
@@ -253,6 +254,9 @@ def validate(cfg: DictConfig) -> DictConfig:
         raise ValueError(f"optim.gamma must be in (0, 1], got {cfg.optim.gamma}")
     if not cfg.optim.tau <= 1:
         raise ValueError(f"optim.tau must be in (0, 1], got {cfg.optim.tau}")
+    if not (math.isfinite(cfg.optim.actor_polyak) and 0 <= cfg.optim.actor_polyak < 1):
+        raise ValueError(f"optim.actor_polyak must be in [0, 1) (0: ship the actor itself; e.g. 0.999), "
+                         f"got {cfg.optim.actor_polyak}")
     check_env_section(cfg)
     if cfg.env.obstacle_layout not in OBSTACLE_LAYOUTS:
         _bad("env.obstacle_layout", cfg.env.obstacle_layout, str(list(OBSTACLE_LAYOUTS)))

@@ -255,6 +255,10 @@ def load_checkpoint(path: Path) -> dict:
         if not isinstance(ckpt["buffer"], dict) or not ckpt["buffer"]:
             raise ValueError(f"{path}: buffer must be None or a dict of tensors (the replay buffer's rows)")
         check_tensors(ckpt["buffer"], path, "buffer")
+    if "actor_polyak" in ckpt:
+        if not isinstance(ckpt["actor_polyak"], dict):
+            raise ValueError(f"{path}: actor_polyak must be the averaged actor's state_dict")
+        check_tensors(ckpt["actor_polyak"], path, "actor_polyak")
     cur = ckpt.get("buffer_cursor")
     if cur is not None and (isinstance(cur, bool) or not isinstance(cur, int) or cur < 0):
         raise ValueError(f"{path}: buffer_cursor={cur!r} must be an integer >= 0")
