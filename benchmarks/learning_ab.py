@@ -55,6 +55,8 @@ def compare(a: Path, b: Path) -> list[str]:
     """The differences between two run folders (empty: the same learning)."""
     import torch
 
+    from torchrl_teleop.policies import load_policy
+
     diffs = []
     for name in ("metrics.csv", "train_metrics.csv"):
         ra, rb = _rows(a / name), _rows(b / name)
@@ -69,9 +71,8 @@ def compare(a: Path, b: Path) -> list[str]:
     for k in ("success_rate", "steps_mean", "return_mean"):
         if ea.get(k) != eb.get(k):
             diffs.append(f"eval.json {k}: {ea.get(k)} against {eb.get(k)}")
-    pa, pb = (torch.load(p / "policy.pt", map_location="cpu", weights_only=False) for p in (a, b))
-    sa, sb = pa.get("state_dict", pa), pb.get("state_dict", pb)
-    if set(sa) != set(sb) or any(not torch.equal(sa[k], sb[k]) for k in sa if torch.is_tensor(sa[k])):
+    sa, sb = (load_policy(p / "policy.pt")[0].state_dict() for p in (a, b))
+    if set(sa) != set(sb) or any(not torch.equal(sa[k], sb[k]) for k in sa):
         diffs.append("policy.pt weights differ")
     return diffs
 

@@ -47,6 +47,9 @@ from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
 from torchrl_teleop.experiment import POLICY_KEY, atomic_torch_save, atomic_write_bytes, atomic_write_json, evaluate, make_env, save_policy
+
+# the recipes' own modules (run_folder, train_config, utils) sit beside this file
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 from run_folder import (
     clear_logs,
     snapshots,

@@ -20,6 +20,9 @@ from pathlib import Path
 
 from omegaconf import OmegaConf
 
+
+# the recipes' own modules (run_folder, train_config, utils) sit beside this file
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 from train_config import SCENARIO_DELAYS, compose_config, load_run_config, scenario
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -28,6 +28,9 @@ from tensordict import TensorDict
 from torchrl_teleop.scenarios import parse_scenario
 from torchrl_teleop.experiment import POLICY_KEY, atomic_write_bytes
 from torchrl_teleop.policies import check_tensors
+
+# the recipes' own modules (run_folder, train_config, utils) sit beside this file
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 from run_folder import (
     RunLock,
     check_own_folders,

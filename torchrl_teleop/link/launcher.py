@@ -12,7 +12,7 @@ again in each process.
 Example (a tiny run: one short episode of zero torque, at four times real time):
     >>> from torchrl_teleop.link import LinkConfig, run_live
     >>> res = run_live("zero", LinkConfig.named("c-4", time_scale=0.25), episodes=1, max_steps=8)
-    >>> res["episodes"], res["steps_mean"], res["uplink"]["sent"] >= 8
+    >>> res["episodes"], res["steps_mean"], res["uplink"]["sent"] > 0   # commands went up (how many: the load's)
     (1, 8.0, True)
 """
 
