@@ -23,7 +23,7 @@ from omegaconf import OmegaConf
 
 # the recipes' own modules (run_folder, train_config, utils) sit beside this file
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from train_config import SCENARIO_DELAYS, compose_config, load_run_config, scenario
+from train_config import SCENARIO_DELAYS, compose_config, flat_config, load_run_config, scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 CARDS = ROOT / "results" / "model_cards"
@@ -59,7 +59,7 @@ def stored_config(run: str | Path) -> dict:
     """The run's stored config as a flat ``{hydra.key: value}`` dict."""
     run = ROOT / run
     if (run / "config.yaml").exists():
-        return _flat(OmegaConf.to_container(load_run_config(run / "config.yaml"), resolve=True))
+        return flat_config(load_run_config(run / "config.yaml"))
     legacy = json.loads((run / "config.json").read_text())
     unknown = sorted(set(legacy) - set(LEGACY_KEYS))
     if unknown:
@@ -68,16 +68,6 @@ def stored_config(run: str | Path) -> dict:
     if "env.obstacles" in flat:
         flat["env.obstacles"] = bool(flat["env.obstacles"])
     return flat
-
-
-def _flat(c: dict, prefix: str = "") -> dict:
-    out = {}
-    for k, v in c.items():
-        if isinstance(v, dict):
-            out.update(_flat(v, f"{prefix}{k}."))
-        else:
-            out[f"{prefix}{k}"] = v
-    return out
 
 
 def _value(v) -> str:
@@ -102,7 +92,7 @@ def overrides(stored: dict) -> list[str]:
         if name:
             break
     base = [f"algorithm={stored['algorithm']}", f"seed={stored['seed']}", f"delay={name or 'c-6'}"]
-    defaults = _flat(OmegaConf.to_container(compose_config(base), resolve=True))
+    defaults = flat_config(compose_config(base))
     out = list(base)
     for key in defaults:  # the schema's order
         if key in ("algorithm", "seed") or key in _HOW or key not in stored:

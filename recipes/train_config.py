@@ -440,20 +440,21 @@ def load_run_config(path: str | Path) -> DictConfig:
 RESUMABLE_CHANGES = ("collector.total_frames", "run.", "logger.", "eval.every", "eval.episodes", "eval.final_episodes")
 
 
+def flat_config(cfg: DictConfig | dict, prefix: str = "") -> dict:
+    """A config's resolved values by dotted key (``{"optim.lr": 0.0003, ...}``)."""
+    c = OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else cfg
+    out = {}
+    for k, v in c.items():
+        if isinstance(v, dict):
+            out.update(flat_config(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
 def config_differences(a: DictConfig, b: DictConfig) -> list[str]:
     """The dotted keys whose resolved values differ between two run configs."""
-
-    def flat(c, prefix=""):
-        out = {}
-        for k, v in c.items():
-            if isinstance(v, dict):
-                out.update(flat(v, f"{prefix}{k}."))
-            else:
-                out[f"{prefix}{k}"] = v
-        return out
-
-    fa = flat(OmegaConf.to_container(a, resolve=True))
-    fb = flat(OmegaConf.to_container(b, resolve=True))
+    fa, fb = flat_config(a), flat_config(b)
     return sorted(k for k in set(fa) | set(fb) if fa.get(k) != fb.get(k))
 
 

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import pytest
 import yaml
+from train_config import flat_config
 from _recipes import load_recipe
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -162,7 +163,7 @@ def test_a_model_card_command_gives_the_stored_config(name, cards, recipe, monke
     cmd = cards.card_command((cards.CARDS / f"{name}.md").read_text())
     code, out, err = cfg_job(recipe, shlex.split(cmd)[2:], monkeypatch)
     assert code == 0, err
-    got = cards._flat(yaml.safe_load(out))
+    got = flat_config(yaml.safe_load(out))
     stored = cards.stored_config(cards.RUNS[name])
     differ = {k: (stored[k], got.get(k)) for k in stored if k not in cards._HOW and got.get(k) != stored[k]}
     assert differ == {}

@@ -548,12 +548,8 @@ class FaultRandomization(ClockMixin, JointFailureBase):
     @classmethod
     def _range(cls, name, value):
         lo, hi = cls._pair(name, value)
-        try:
-            lo, hi = float(lo), float(hi)
-        except (TypeError, ValueError):
-            raise ValueError(f"{name}={value!r} must be a pair of numbers (low, high)") from None
-        if not (0.0 <= lo <= hi < float("inf")):
-            raise ValueError(f"{name}={value!r} must be (low, high) with 0 <= low <= high, finite")
+        lo = check_float(f"{name}[0]", lo, 0.0)
+        hi = check_float(f"{name}[1]", hi, lo)
         return (lo, hi)
 
     def clone(self):

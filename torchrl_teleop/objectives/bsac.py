@@ -46,7 +46,7 @@ from torchrl_teleop._checks import check_positive
 from torchrl_teleop.algorithms import BSAC_LOSS_ALGORITHMS
 from torchrl_teleop.modules import as_ensemble
 
-__all__ = ["ALGORITHMS", "BSACLoss", "bsac_keys"]
+__all__ = ["ALGORITHMS", "BSACLoss", "bsac_keys", "sample_generic", "sample_tanh_gaussian", "tanh_gaussian_parts"]
 
 #: The algorithms :func:`bsac_keys` knows, all trained by :class:`BSACLoss` (algorithms.py's table).
 ALGORITHMS = BSAC_LOSS_ALGORITHMS
@@ -120,6 +120,59 @@ def _check_key(name: str, key) -> NestedKey:
             f"pass {name}={rel!r}."
         )
     return key
+
+
+# ------------------------------------------------------------ the tanh-Gaussian actor
+def tanh_gaussian_parts(actor: ProbabilisticTensorDictSequential):
+    """(loc/scale network, low, high) of a make_actor-style actor, or None.
+
+    The actor must be a TensorDictModule mapping one key to ``loc, scale``
+    followed by a ``TanhNormal`` head without ``tanh_loc``.
+    """
+    mods = list(actor.module) if isinstance(actor.module, nn.ModuleList) else []
+    if len(mods) != 2:
+        return None
+    net, head = mods
+    dist_cls = getattr(head, "distribution_class", None)
+    kwargs = dict(getattr(head, "distribution_kwargs", {}) or {})
+    if (
+        not isinstance(net, TensorDictModule)
+        or dist_cls is not TanhNormal
+        or list(net.out_keys) != list(head.in_keys)
+        or getattr(head, "dist_keys", None) not in (["loc", "scale"], ("loc", "scale"))
+        or kwargs.pop("tanh_loc", False)
+        or kwargs.pop("event_dims", 1) != 1
+        or set(kwargs) - {"low", "high", "upscale", "safe_tanh"}
+    ):
+        return None
+    low = torch.as_tensor(kwargs.get("low", -1.0), dtype=torch.float32)
+    high = torch.as_tensor(kwargs.get("high", 1.0), dtype=torch.float32)
+    return net.module, low, high
+
+
+def sample_tanh_gaussian(loc, scale, mid, half, noise):
+    """a = mid + half * tanh(loc + scale * noise) and log pi(a): the reparametrised
+    sample of a make_actor policy (BSACLoss's fast path, and ADSACLoss's, VDPOLoss's)."""
+    if noise is None:
+        noise = torch.randn_like(loc)
+    u = torch.addcmul(loc, scale, noise)
+    # a = mid + half * tanh(u); torchrl's TanhNormal (SafeTanhTransform + affine map) gives the
+    # same value away from saturation.
+    action = torch.addcmul(mid, half, torch.tanh(u))
+    # log N(u; loc, scale) - log|d a / d u|, with log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u))
+    # (stable), and the u-independent constants summed once. (u - loc) / scale == noise.
+    per_dim = 2.0 * (u + F.softplus(-2.0 * u)) - scale.log() - 0.5 * noise.square()
+    const = loc.shape[-1] * (_HALF_LOG_2PI + 2.0 * _LOG_2) + half.log().sum()
+    return action, per_dim.sum(-1) - const
+
+
+def sample_generic(actor, key, x):
+    """A reparametrised sample of any actor (its distribution's rsample) and its log-prob."""
+    td = TensorDict({key: x}, batch_size=x.shape[:-1])
+    with set_exploration_type(ExplorationType.RANDOM):
+        dist = actor.get_dist(td)
+    action, log_prob = rsample_and_log_prob(dist)
+    return action, log_prob.reshape(x.shape[:-1])
 
 
 class BSACLoss(LossModule):
@@ -355,25 +408,11 @@ class BSACLoss(LossModule):
     def _setup_fast_actor(self, actor: ProbabilisticTensorDictSequential) -> None:
         """Detect the standard tanh-Gaussian actor and keep what the fast path needs."""
         self.__dict__["_policy_net"] = None
-        mods = list(actor.module) if isinstance(actor.module, nn.ModuleList) else []
-        if len(mods) != 2:
+        parts = tanh_gaussian_parts(actor)
+        if parts is None:
             return
-        net, head = mods
-        dist_cls = getattr(head, "distribution_class", None)
-        kwargs = dict(getattr(head, "distribution_kwargs", {}) or {})
-        if (
-            not isinstance(net, TensorDictModule)
-            or dist_cls is not TanhNormal
-            or list(net.out_keys) != list(head.in_keys)
-            or getattr(head, "dist_keys", None) not in (["loc", "scale"], ("loc", "scale"))
-            or kwargs.pop("tanh_loc", False)
-            or kwargs.pop("event_dims", 1) != 1
-            or set(kwargs) - {"low", "high", "upscale", "safe_tanh"}
-        ):
-            return
-        low = torch.as_tensor(kwargs.get("low", -1.0), dtype=torch.float32)
-        high = torch.as_tensor(kwargs.get("high", 1.0), dtype=torch.float32)
-        self.__dict__["_policy_net"] = net.module
+        net, low, high = parts
+        self.__dict__["_policy_net"] = net
         self.register_buffer("_action_mid", ((high + low) / 2).clone())
         self.register_buffer("_action_half", ((high - low) / 2).clone())
 
@@ -514,27 +553,9 @@ class BSACLoss(LossModule):
         """a ~ pi(. | x) (reparametrised) and log pi(a | x), shape (B, A) and (B,)."""
         net = self._policy_net
         if net is None:
-            return self._sample_generic(x)
+            return sample_generic(self.actor_network, self._actor_in_key, x)
         loc, scale = net(x)
-        if noise is None:
-            noise = torch.randn_like(loc)
-        u = torch.addcmul(loc, scale, noise)
-        # a = mid + half * tanh(u); torchrl's TanhNormal (SafeTanhTransform +
-        # affine map) gives the same value away from saturation.
-        action = torch.addcmul(self._action_mid, self._action_half, torch.tanh(u))
-        # log N(u; loc, scale) - log|d a / d u|, with
-        # log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u)) (stable), and the
-        # u-independent constants summed once. (u - loc) / scale == noise.
-        per_dim = 2.0 * (u + F.softplus(-2.0 * u)) - scale.log() - 0.5 * noise.square()
-        const = loc.shape[-1] * (_HALF_LOG_2PI + 2.0 * _LOG_2) + self._action_half.log().sum()
-        return action, per_dim.sum(-1) - const
-
-    def _sample_generic(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        td = TensorDict({self._actor_in_key: x}, batch_size=x.shape[:-1])
-        with set_exploration_type(ExplorationType.RANDOM):
-            dist = self.actor_network.get_dist(td)
-        action, log_prob = rsample_and_log_prob(dist)
-        return action, log_prob.reshape(x.shape[:-1])
+        return sample_tanh_gaussian(loc, scale, self._action_mid, self._action_half, noise)
 
     def read_inputs(self, td: TensorDictBase) -> tuple:
         """The input tensors of :meth:`loss_terms`, flattened to (N, d) rows:

@@ -6,78 +6,23 @@ parameter groups, and the tanh-Gaussian sampling of a ``make_actor`` policy.
 
 from __future__ import annotations
 
-import math
 from dataclasses import fields
 
 import torch
-import torch.nn.functional as F
 from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import ProbabilisticTensorDictSequential, TensorDictModule
+from tensordict.nn import ProbabilisticTensorDictSequential
 from tensordict.utils import NestedKey
 from torch import nn
 
-from torchrl.envs.utils import ExplorationType, set_exploration_type
-from torchrl.modules import TanhNormal
-from torchrl.modules.distributions.utils import rsample_and_log_prob
 from torchrl.objectives.common import LossModule
 from torchrl.objectives.utils import ValueEstimators
 
 from torchrl_teleop._checks import check_positive
-from torchrl_teleop.objectives.bsac import BSACLoss
+from torchrl_teleop.objectives.bsac import BSACLoss, sample_generic, sample_tanh_gaussian, tanh_gaussian_parts  # noqa: F401 (re-exported)
 
 __all__ = ["KeyedLoss", "check_actor", "sample_generic", "sample_tanh_gaussian", "tanh_gaussian_parts"]
 
-_LOG_2 = math.log(2.0)
-_HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
-
-
 # ------------------------------------------------------------------ helpers
-def tanh_gaussian_parts(actor: ProbabilisticTensorDictSequential):
-    """(loc/scale network, low, high) of a make_actor-style actor, or None.
-
-    The actor must be a TensorDictModule mapping one key to ``loc, scale``
-    followed by a ``TanhNormal`` head without ``tanh_loc``.
-    """
-    mods = list(actor.module) if isinstance(actor.module, nn.ModuleList) else []
-    if len(mods) != 2:
-        return None
-    net, head = mods
-    dist_cls = getattr(head, "distribution_class", None)
-    kwargs = dict(getattr(head, "distribution_kwargs", {}) or {})
-    if (
-        not isinstance(net, TensorDictModule)
-        or dist_cls is not TanhNormal
-        or list(net.out_keys) != list(head.in_keys)
-        or getattr(head, "dist_keys", None) not in (["loc", "scale"], ("loc", "scale"))
-        or kwargs.pop("tanh_loc", False)
-        or kwargs.pop("event_dims", 1) != 1
-        or set(kwargs) - {"low", "high", "upscale", "safe_tanh"}
-    ):
-        return None
-    low = torch.as_tensor(kwargs.get("low", -1.0), dtype=torch.float32)
-    high = torch.as_tensor(kwargs.get("high", 1.0), dtype=torch.float32)
-    return net.module, low, high
-
-
-def sample_tanh_gaussian(loc, scale, mid, half, noise):
-    """a = mid + half * tanh(loc + scale * noise) and log pi(a), as BSACLoss computes them."""
-    if noise is None:
-        noise = torch.randn_like(loc)
-    u = torch.addcmul(loc, scale, noise)
-    action = torch.addcmul(mid, half, torch.tanh(u))
-    per_dim = 2.0 * (u + F.softplus(-2.0 * u)) - scale.log() - 0.5 * noise.square()
-    const = loc.shape[-1] * (_HALF_LOG_2PI + 2.0 * _LOG_2) + half.log().sum()
-    return action, per_dim.sum(-1) - const
-
-
-def sample_generic(actor, key, x):
-    td = TensorDict({key: x}, batch_size=x.shape[:-1])
-    with set_exploration_type(ExplorationType.RANDOM):
-        dist = actor.get_dist(td)
-    action, log_prob = rsample_and_log_prob(dist)
-    return action, log_prob.reshape(x.shape[:-1])
-
-
 def check_actor(name: str, actor) -> NestedKey:
     if not isinstance(actor, ProbabilisticTensorDictSequential):
         raise ValueError(
