@@ -21,7 +21,7 @@ Example:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, make_dataclass
 from pathlib import Path
 from typing import Any, Dict, Optional
 
@@ -35,17 +35,24 @@ IF_EXISTS = ("error", "resume", "overwrite")
 LOGGERS = ("csv", "wandb", "tensorboard", "mlflow", "none")
 
 
-@dataclass
-class DelaySection:
-    """The teleoperation link (see :class:`torchrl_teleop.experiment.DelayConfig`)."""
+#: The recipe's names for the DelayConfig fields it renames (``delay.total``, ``delay.obs``:
+#: a ``delay.delay`` key would read badly); every other field keeps DelayConfig's name.
+RECIPE_DELAY_NAMES = {"delay": "total", "obs_delay": "obs"}
 
-    total: int = 6  # round trip d = d_o + d_a, in control steps
-    obs: Optional[int] = None  # d_o; None: total // 2 (the paper's even split)
-    obs_jitter: int = 0  # downlink extra delay, uniform in 0..obs_jitter
-    action_jitter: int = 0  # uplink extra delay, uniform in 0..action_jitter
-    initial: str = "zeros"  # the commands in flight at reset: "zeros" or "random"
-    history: Optional[int] = None  # K of AugmentState; None: the link's largest lag
-    age_scale: str = "link"  # the age feature over A + 1 ("link") or K + 1 ("history": the same on every covered link)
+
+def _delay_section():
+    from torchrl_teleop.env_factory import delay_fields
+
+    cls = make_dataclass("DelaySection", [(RECIPE_DELAY_NAMES.get(name, name), kind, field(default=default))
+                                          for name, kind, default in delay_fields()])
+    cls.__module__ = __name__
+    cls.__doc__ = """The teleoperation link: :class:`torchrl_teleop.env_factory.DelayConfig`'s fields
+    (built from them), with ``delay`` as ``total`` and ``obs_delay`` as ``obs``
+    (:data:`RECIPE_DELAY_NAMES`); :func:`delay_config` turns a section into a DelayConfig."""
+    return cls
+
+
+DelaySection = _delay_section()
 
 
 @dataclass
@@ -318,9 +325,9 @@ def delay_config(cfg: DictConfig):
     """The :class:`~torchrl_teleop.experiment.DelayConfig` of ``cfg.delay``."""
     from torchrl_teleop.env_factory import DelayConfig
 
-    d = cfg.delay
-    return DelayConfig(d.total, d.obs, d.obs_jitter, d.action_jitter, d.initial, history=d.history,
-                       age_scale=d.age_scale)
+    from torchrl_teleop.env_factory import delay_fields
+
+    return DelayConfig(**{name: cfg.delay[RECIPE_DELAY_NAMES.get(name, name)] for name, _, _ in delay_fields()})
 
 
 def scenario_name(cfg: DictConfig) -> str:

@@ -40,6 +40,7 @@ Example:
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -194,25 +195,34 @@ def _make_augment_state(history=None, observation_keys=None, action_key=None, ou
                         action_key=_normalize_hydra_key(action_key), out_key=_normalize_hydra_key(out_key))
 
 
-@dataclass
-class DelayStackConfig(TransformConfig):
-    """The delay transforms of an algorithm as one Compose, from
-    :func:`torchrl_teleop.experiment.delay_transforms`: none for ``"sac"``, the two links
-    for ``"mapping"``, the links and the augmented state for ``"bsac"`` and ``"sacas"``;
-    the link as :class:`~torchrl_teleop.experiment.DelayConfig` describes it."""
+def _delay_stack_config():
+    from torchrl_teleop.env_factory import delay_fields
 
-    algorithm: str = "bsac"
-    delay: int = 6
-    obs_delay: int | None = None
-    obs_jitter: int = 0
-    action_jitter: int = 0
-    initial: str = "zeros"
-    history: int | None = None
-    age_scale: str = "link"
-    _target_: str = "torchrl_teleop.configs._make_delay_stack"
+    cls = dataclasses.make_dataclass(
+        "DelayStackConfig",
+        [("algorithm", str, field(default="bsac"))]
+        + [(name, kind, field(default=default)) for name, kind, default in delay_fields()]
+        + [("_target_", str, field(default="torchrl_teleop.configs._make_delay_stack"))],
+        bases=(TransformConfig,),
+        namespace={"__post_init__": lambda self: TransformConfig.__post_init__(self)},
+    )
+    cls.__module__ = __name__
+    cls.__doc__ = """The delay transforms of an algorithm as one Compose, from
+    :func:`torchrl_teleop.env_factory.delay_transforms`: none for ``"sac"``, the two links
+    for ``"mapping"``, the links and the augmented state for ``"bsac"`` and ``"sacas"``.
+    Its fields after ``algorithm`` are :class:`~torchrl_teleop.env_factory.DelayConfig`'s
+    (built from it, so the two cannot drift apart).
 
-    def __post_init__(self) -> None:
-        super().__post_init__()
+    Example:
+        >>> from hydra.utils import instantiate
+        >>> stack = instantiate(DelayStackConfig(algorithm="bsac", delay=8, obs_jitter=2))
+        >>> [type(t).__name__ for t in stack]
+        ['ObservationDelay', 'ActionDelay', 'AugmentState']
+    """
+    return cls
+
+
+DelayStackConfig = _delay_stack_config()
 
 
 def _make_delay_stack(algorithm="bsac", **delay):

@@ -17,6 +17,8 @@ Example:
 
 from __future__ import annotations
 
+import dataclasses
+import typing
 from dataclasses import dataclass
 from functools import partial
 
@@ -40,11 +42,14 @@ class DelayConfig:
     the downlink and 0..``action_jitter`` on the uplink, and the initial command
     (``"zeros"`` or ``"random"``)."""
 
-    delay: int = 6
-    obs_delay: int | None = None
-    obs_jitter: int = 0
-    action_jitter: int = 0
-    initial: str = "zeros"
+    # The one schema of a link: the recipe's ``delay`` section (train_config.DelaySection)
+    # and the Hydra ``delay_stack`` transform config (configs.DelayStackConfig) are built
+    # from these fields (:func:`delay_fields`), so a new field reaches both.
+    delay: int = 6  # round trip d = d_o + d_a, in control steps
+    obs_delay: int | None = None  # d_o; None: delay // 2 (the paper's even split)
+    obs_jitter: int = 0  # downlink extra delay, uniform in 0..obs_jitter
+    action_jitter: int = 0  # uplink extra delay, uniform in 0..action_jitter
+    initial: str = "zeros"  # the commands in flight at reset: "zeros" or "random"
     history: int | None = None  # K of AugmentState; None: the link's largest lag
     age_scale: str = "link"  # AugmentState's age feature: "link" (A + 1) or "history" (K + 1)
 
@@ -95,6 +100,18 @@ class DelayConfig:
     def describe(self) -> str:
         kind = "random" if (self.obs_jitter or self.action_jitter) else "constant"
         return f"{kind} delay {self.delay} (d_o={self.obs_delay}, d_a={self.action_delay}, xi_o={self.obs_jitter}, xi_a={self.action_jitter})"
+
+
+def delay_fields() -> list[tuple[str, object, object]]:
+    """``(name, type, default)`` of each :class:`DelayConfig` field, in order: what the
+    config schemas that describe a link are built from.
+
+    Example:
+        >>> [name for name, _, _ in delay_fields()][:3]
+        ['delay', 'obs_delay', 'obs_jitter']
+    """
+    hints = typing.get_type_hints(DelayConfig)
+    return [(f.name, hints[f.name], f.default) for f in dataclasses.fields(DelayConfig)]
 
 
 def delay_transforms(algorithm: str, delay: DelayConfig) -> list:

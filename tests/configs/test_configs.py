@@ -191,3 +191,26 @@ def test_actor_action_box():
         instantiate(OmegaConf.structured(C.BSACActorConfig(in_dim=5, action_low=-1.0)))
     with pytest.raises(Exception, match="in_keys=.*exactly one key"):
         instantiate(OmegaConf.structured(C.BSACActorConfig(in_dim=5, in_keys=["a", "b"])))
+
+
+def test_link_schemas_are_delay_config():
+    """The recipe's delay section and the Hydra delay_stack config are DelayConfig's fields
+    (names, types, defaults), the recipe renaming only delay -> total and obs_delay -> obs;
+    and a section turns into the DelayConfig it describes."""
+    import dataclasses
+
+    from train_config import RECIPE_DELAY_NAMES, DelaySection, compose_config, delay_config
+
+    from torchrl_teleop.configs import DelayStackConfig
+    from torchrl_teleop.env_factory import DelayConfig, delay_fields
+
+    lib = delay_fields()
+    assert [n for n, _, _ in lib] == [f.name for f in dataclasses.fields(DelayConfig)]
+    stack = [(f.name, f.default) for f in dataclasses.fields(DelayStackConfig)]
+    assert stack[0] == ("algorithm", "bsac") and stack[-1][0] == "_target_"
+    assert stack[1:-1] == [(n, d) for n, _, d in lib]
+    section = [(f.name, f.default) for f in dataclasses.fields(DelaySection)]
+    assert section == [(RECIPE_DELAY_NAMES.get(n, n), d) for n, _, d in lib]
+    assert RECIPE_DELAY_NAMES == {"delay": "total", "obs_delay": "obs"}
+    cfg = compose_config(["delay=r-4", "delay.history=9", "delay.initial=random", "delay.age_scale=history"])
+    assert delay_config(cfg) == DelayConfig(4, 2, obs_jitter=2, initial="random", history=9, age_scale="history")
