@@ -135,6 +135,7 @@ def train(cfg: DictConfig, out: Path, resume: bool) -> dict:
 
     # ---------------------------------------------------------------- networks and loss
     pkey = POLICY_KEY[algorithm]
+    n_step = cfg.optim.n_step
     own_loss = OWN_LOSSES.get(algorithm)  # AD-SAC, VDPO: a second actor on the belief; else BSACLoss by keys
     keys = None if own_loss else bsac_keys(algorithm)
     obs_spec = env.observation_spec
@@ -150,7 +151,7 @@ def train(cfg: DictConfig, out: Path, resume: bool) -> dict:
     check_memory(f"network.hidden={cfg.network.hidden}",
                  network_bytes(cfg.network.hidden, in_dim, critic_dim, act_spec.shape[-1]))
     actor = make_actor(pkey, in_dim, act_spec, hidden=hidden).to(device)
-    critic = make_critic(critic_dim, act_spec.shape[-1], hidden=hidden).to(device)
+    critic = make_critic(critic_dim, act_spec.shape[-1], hidden=hidden, layer_norm=cfg.network.layer_norm).to(device)
     actor_lr = cfg.optim.lr if cfg.optim.actor_lr is None else cfg.optim.actor_lr
     if own_loss:
         from torchrl_teleop import objectives
@@ -161,7 +162,9 @@ def train(cfg: DictConfig, out: Path, resume: bool) -> dict:
         updater = objectives.LossUpdater(loss, lr=cfg.optim.lr, actor_lr=actor_lr, tau=cfg.optim.tau)
     else:
         loss = BSACLoss(actor, critic, action_spec=act_spec, gamma=cfg.optim.gamma, alpha_init=cfg.optim.alpha_init)
-        loss.set_keys(**keys)
+        # optim.n_step > 1: rows are stored with n-step targets (the reward summed over up to
+        # n steps of the episode, the next inputs from the m-th step, gamma ** m per row).
+        loss.set_keys(**{**keys, **({"discount": "discount"} if n_step > 1 else {})})
         loss = loss.to(device)
         updater = BSACUpdater(loss, lr=cfg.optim.lr, actor_lr=actor_lr, tau=cfg.optim.tau)
     # optim.actor_warmup: the first updates train the critic only (the actor's and alpha's
@@ -190,6 +193,8 @@ def train(cfg: DictConfig, out: Path, resume: bool) -> dict:
             shipped.load_state_dict(ckpt["actor_polyak"])
         online_params, shipped_params = list(actor.parameters()), list(shipped.parameters())
     specs = row_specs(env, store_keys)
+    if not own_loss and n_step > 1:  # n_step_rows' discount, one float per row
+        specs[("discount",)] = ((1,), torch.float32)
     check_memory(f"buffer.size={cfg.buffer.size}",
                  cfg.buffer.size * sum(math.prod(sh) * dt.itemsize for sh, dt in specs.values()))
     rb = ReplayBuffer(storage=LazyTensorStorage(cfg.buffer.size, device=device), batch_size=cfg.optim.batch_size)
@@ -308,7 +313,10 @@ def train(cfg: DictConfig, out: Path, resume: bool) -> dict:
         if has_success:
             ep_success.extend(nxt["success"].reshape(num_envs, -1).cpu()[dn].tolist())
         ep_lengths.extend(nxt["step_count"].reshape(num_envs, -1).cpu()[dn].tolist())
-        rb.extend(batch.reshape(-1).select(*store_keys))
+        if not own_loss and n_step > 1:
+            rb.extend(loss.n_step_rows(batch.select(*(k for k in store_keys if k != "discount")), n_step).reshape(-1))
+        else:
+            rb.extend(batch.reshape(-1).select(*store_keys))
         if frames >= cfg.collector.init_random_frames and len(rb) >= cfg.optim.batch_size:
             n_up = max(1, int(round(cfg.optim.utd * n)))
             for i in range(n_up):

@@ -88,6 +88,7 @@ class OptimSection:
     tau: float = 0.005
     alpha_init: float = 1.0
     actor_warmup: int = 0  # first updates that train the critic only (actor and alpha frozen): fine-tuning from run.init_policy
+    n_step: int = 1  # n-step targets (objectives.nstep): rewards summed over up to n steps of an episode; 1: the paper's one-step target (BSAC, SACAS, Mapping, SAC)
     actor_polyak: float = 0.0  # > 0: evaluate and ship a Polyak average of the actor (rho per update: avg = rho avg + (1 - rho) actor); 0: the actor itself
 
 
@@ -99,6 +100,7 @@ class BufferSection:
 @dataclass
 class NetworkSection:
     hidden: int = 256  # two hidden layers of this width, actor and critics
+    layer_norm: bool = False  # critics with LayerNorm on every hidden layer (modules.EnsembleQNet)
 
 
 @dataclass
@@ -205,7 +207,7 @@ def _unknown_keys(cfg: DictConfig) -> list[str]:
 
 def validate(cfg: DictConfig) -> DictConfig:
     """Checks every value up front; raises ValueError naming the key and the allowed values."""
-    from torchrl_teleop.algorithms import check_algorithm
+    from torchrl_teleop.algorithms import BSAC_LOSS_ALGORITHMS, check_algorithm
     from torchrl_teleop.envs import OBSTACLE_LAYOUTS
 
     unknown = _unknown_keys(cfg)
@@ -233,7 +235,7 @@ def validate(cfg: DictConfig) -> DictConfig:
         "buffer.size": cfg.buffer.size, "network.hidden": cfg.network.hidden, "eval.every": cfg.eval.every,
         "eval.episodes": cfg.eval.episodes, "eval.final_episodes": cfg.eval.final_episodes,
         "run.checkpoint_every": cfg.run.checkpoint_every, "run.threads": cfg.run.threads,
-        "logger.train_every": cfg.logger.train_every,
+        "logger.train_every": cfg.logger.train_every, "optim.n_step": cfg.optim.n_step,
     }
     for name, v in positive.items():
         if v < 1:
@@ -264,6 +266,12 @@ def validate(cfg: DictConfig) -> DictConfig:
     if not (math.isfinite(cfg.optim.actor_polyak) and 0 <= cfg.optim.actor_polyak < 1):
         raise ValueError(f"optim.actor_polyak must be in [0, 1) (0: ship the actor itself; e.g. 0.999), "
                          f"got {cfg.optim.actor_polyak}")
+    if cfg.optim.n_step > 1 and cfg.algorithm not in BSAC_LOSS_ALGORITHMS:
+        raise ValueError(f"optim.n_step={cfg.optim.n_step} applies to the algorithms of BSACLoss only; allowed "
+                         f"algorithms: {list(BSAC_LOSS_ALGORITHMS)} (algorithm={cfg.algorithm} takes optim.n_step=1)")
+    if cfg.network.layer_norm and cfg.algorithm not in BSAC_LOSS_ALGORITHMS:
+        raise ValueError(f"network.layer_norm applies to the algorithms of BSACLoss only; allowed algorithms: "
+                         f"{list(BSAC_LOSS_ALGORITHMS)} (algorithm={cfg.algorithm})")
     check_env_section(cfg)
     if cfg.env.obstacle_layout not in OBSTACLE_LAYOUTS:
         _bad("env.obstacle_layout", cfg.env.obstacle_layout, str(list(OBSTACLE_LAYOUTS)))

@@ -211,6 +211,9 @@ class EnsembleQNet(nn.Module):
     ``baddbmm`` per layer for all critics instead of one ``addmm`` per layer per
     critic. Each member is initialised like an ``nn.Linear`` stack
     (U(-1/sqrt(fan_in), 1/sqrt(fan_in)) for weights and biases), independently.
+    ``layer_norm=True`` normalises every hidden layer (LayerNorm without affine
+    parameters, before the activation), which keeps critics stable at higher
+    learning rates; the parameters stay the same.
 
     ``forward(obs, action)`` takes ``(*B, obs_dim)`` and ``(*B, act_dim)``
     (shared by all members) and returns ``(num_nets, *B, 1)``.
@@ -235,8 +238,12 @@ class EnsembleQNet(nn.Module):
         num_nets: int = 2,
         *,
         activation: str = "relu",
+        layer_norm: bool = False,
     ) -> None:
         super().__init__()
+        if not isinstance(layer_norm, bool):
+            raise ValueError(f"layer_norm={layer_norm!r} must be True or False")
+        self.layer_norm = layer_norm
         self.obs_dim = check_int("obs_dim", low=1, value=obs_dim)
         self.act_dim = check_int("act_dim", low=1, value=act_dim)
         self.num_nets = check_int("num_nets", low=1, value=num_nets)
@@ -257,6 +264,7 @@ class EnsembleQNet(nn.Module):
         return (
             f"obs_dim={self.obs_dim}, act_dim={self.act_dim}, hidden={self.hidden}, "
             f"num_nets={self.num_nets}, activation={self.activation!r}"
+            + (", layer_norm=True" if self.layer_norm else "")
         )
 
     def param_list(self) -> list[torch.Tensor]:
@@ -283,6 +291,8 @@ class EnsembleQNet(nn.Module):
         for k in range(self.num_layers):
             h = torch.baddbmm(params[2 * k + 1], h, params[2 * k])
             if k < last:
+                if self.layer_norm:
+                    h = nn.functional.layer_norm(h, h.shape[-1:])
                 # In place is safe: baddbmm's backward does not need its output.
                 h = self._act(h)
         return h.reshape(self.num_nets, *batch, 1)
@@ -326,19 +336,20 @@ def make_critic(
     num_nets: int = 2,
     *,
     activation: str = "relu",
+    layer_norm: bool = False,
 ) -> EnsembleQNet:
     """The twin critics Q_i(c, a), i < num_nets, as one :class:`EnsembleQNet`.
 
     ``in_dim`` is the size of the critic input: the belief (37 on FreeFloating)
     for BSAC, the augmented state for SACAS, the observation for Mapping and
-    delay-free SAC.
+    delay-free SAC. ``layer_norm``: see :class:`EnsembleQNet`.
 
     Example:
         >>> critic = make_critic(37, 3)
         >>> critic(torch.zeros(8, 37), torch.zeros(8, 3)).shape
         torch.Size([2, 8, 1])
     """
-    return EnsembleQNet(in_dim, act_dim, hidden=hidden, num_nets=num_nets, activation=activation)
+    return EnsembleQNet(in_dim, act_dim, hidden=hidden, num_nets=num_nets, activation=activation, layer_norm=layer_norm)
 
 
 class ListEnsemble(nn.Module):

@@ -294,6 +294,10 @@ class BSACLoss(LossModule):
                 is valid.
             priority: where ``forward`` writes the per-row TD error. Default
                 ``"td_error"``.
+            discount: the per-row discount of the bootstrap, gamma ** m, written by
+                :func:`~torchrl_teleop.objectives.nstep.n_step_rows` for n-step
+                targets (``set_keys(discount="discount")``). Default ``None``: every
+                row bootstraps one step ahead with ``gamma``.
 
         ``None`` restores a key's default, as in torchrl, except for
         ``applied_action`` and ``valid``, where it switches them off.
@@ -310,6 +314,7 @@ class BSACLoss(LossModule):
         terminated: NestedKey = "terminated"
         valid: NestedKey | None = "applied_valid"
         priority: NestedKey = "td_error"
+        discount: NestedKey | None = None
 
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
@@ -493,6 +498,7 @@ class BSACLoss(LossModule):
         full = {name: self._full_key(name) for name in names}
         full["acting"] = self._full_key("applied_action") or self._full_key("action")
         full["valid"] = self._full_key("valid")
+        full["discount"] = self._full_key("discount")
         self.__dict__["_full_keys"] = full
 
     @property
@@ -503,12 +509,45 @@ class BSACLoss(LossModule):
                     f("applied_action") or f("action"), f("reward"), f("done"), f("terminated")]
             if self.tensor_keys.valid is not None:
                 keys.append(f("valid"))
+            if self.tensor_keys.discount is not None:
+                keys.append(f("discount"))
             self._in_keys = list(dict.fromkeys(keys))
         return self._in_keys
 
     @in_keys.setter
     def in_keys(self, values):
         self._in_keys = values
+
+    def n_step_rows(self, rows: TensorDictBase, n: int) -> TensorDictBase:
+        """``rows`` (batch shape ``[*B, T]``, T consecutive steps per env) with this loss's
+        n-step targets (:func:`~torchrl_teleop.objectives.nstep.n_step_rows`): its next actor
+        input, next belief, done and terminated from m <= n steps ahead, its reward summed
+        with its gamma, and gamma ** m under its ``discount`` key, which must be set
+        (``set_keys(discount="discount")``).
+
+        Example:
+            >>> import torch
+            >>> from tensordict import TensorDict
+            >>> from torchrl.data import Bounded
+            >>> from torchrl_teleop.modules import make_actor, make_critic
+            >>> spec = Bounded(-torch.ones(3), torch.ones(3), (3,))
+            >>> loss = BSACLoss(make_actor("augmented", 8, spec), make_critic(5, 3), action_spec=spec, gamma=0.5)
+            >>> loss.set_keys(discount="discount")
+            >>> rows = TensorDict({("next", "reward"): torch.ones(2, 3, 1), ("next", "belief"): torch.randn(2, 3, 5),
+            ...                    ("next", "decision_next_augmented"): torch.randn(2, 3, 8),
+            ...                    ("next", "done"): torch.zeros(2, 3, 1, dtype=torch.bool),
+            ...                    ("next", "terminated"): torch.zeros(2, 3, 1, dtype=torch.bool)}, [2, 3])
+            >>> loss.n_step_rows(rows, 2)["discount"][0].flatten().tolist()  # the last row has no step after it
+            [0.25, 0.25, 0.5]
+        """
+        from torchrl_teleop.objectives.nstep import n_step_rows
+
+        if self.tensor_keys.discount is None:
+            raise ValueError("n_step_rows writes a per-row discount that the loss must read: "
+                             "call set_keys(discount=\"discount\") first")
+        f = self._full_key
+        return n_step_rows(rows, n, self.gamma, shift=[f("next_actor_input"), f("next_belief")], reward=f("reward"),
+                           done=f("done"), terminated=f("terminated"), discount=f("discount"))
 
     def make_value_estimator(self, value_type: ValueEstimators | None = None, **hyperparams):
         """Sets the discount of BSAC's target; builds no estimator.
@@ -559,8 +598,9 @@ class BSACLoss(LossModule):
 
     def read_inputs(self, td: TensorDictBase) -> tuple:
         """The input tensors of :meth:`loss_terms`, flattened to (N, d) rows:
-        (x, next_x, belief, next_belief, action, reward, terminated, valid); read
-        once per update. A missing key raises a KeyError naming it."""
+        (x, next_x, belief, next_belief, action, reward, terminated, valid, discount);
+        read once per update (``valid``, ``discount``: None where the key is switched
+        off). A missing key raises a KeyError naming it."""
         full = self.__dict__.get("_full_keys")
         if full is None:
             self._forward_value_estimator_keys()
@@ -584,6 +624,13 @@ class BSACLoss(LossModule):
             if valid is None:
                 raise KeyError(f"BSACLoss reads valid={full['valid']!r}, which the tensordict lacks (set_keys(valid=None) for none)")
             valid = valid.reshape(-1)
+        discount = None
+        if full["discount"] is not None:
+            discount = td.get(full["discount"], None)
+            if discount is None:
+                raise KeyError(f"BSACLoss reads discount={full['discount']!r}, which the tensordict lacks "
+                               "(n_step_rows writes it; set_keys(discount=None) for one-step targets)")
+            discount = discount.reshape(-1)
         return (
             x.flatten(0, -2),
             next_x.flatten(0, -2),
@@ -593,14 +640,17 @@ class BSACLoss(LossModule):
             reward.reshape(-1, 1),
             terminated.reshape(-1, 1),
             valid,
+            discount,
         )
 
-    def loss_terms(self, x, next_x, belief, next_belief, action, reward, terminated, valid, noise=None, td_error=None):
+    def loss_terms(self, x, next_x, belief, next_belief, action, reward, terminated, valid, discount=None, noise=None,
+                   td_error=None):
         """The loss terms on plain tensors (the hot path of forward and of BSACUpdater.update).
 
         ``noise``: optional standard-normal draws of shape (2, N, A): [0] for the
         actor term's action, [1] for the next action (fixes the randomness in
-        tests); drawn here if None. ``td_error``: a list that receives the
+        tests); drawn here if None. ``discount``: per-row (N,) discounts of the
+        bootstrap (n-step targets), None for ``gamma``. ``td_error``: a list that receives the
         detached per-row ``max_i |Q_i - y|`` (forward asks for it; the update
         path does not, and runs the same ops as without it).
 
@@ -633,7 +683,10 @@ class BSACLoss(LossModule):
             next_q = qnet.functional(target, next_belief, next_action).amin(0)
             next_v = next_q.squeeze(-1) - alpha * next_log_prob
             not_term = (~terminated).to(reward.dtype).squeeze(-1)
-            y = torch.addcmul(reward.squeeze(-1), not_term, next_v, value=self.gamma)
+            if discount is None:
+                y = torch.addcmul(reward.squeeze(-1), not_term, next_v, value=self.gamma)
+            else:
+                y = torch.addcmul(reward.squeeze(-1), not_term * discount.to(reward.dtype), next_v)
 
         q = qnet.functional(online, belief, action).squeeze(-1)  # (N_nets, B)
         if td_error is not None:
