@@ -4,8 +4,10 @@ measured side by side on one machine (issue 24's benchmark).
     python benchmarks/training_efficiency.py --out results/efficiency                 # c-6, c-8, seeds 0-2
     python benchmarks/training_efficiency.py --out /tmp/eff --scenarios c-6 --seeds 0 --variants today fast
 
-For each (scenario, seed), the variants train at the same time, one process per variant
-at one thread each (so they share the machine's load), through the training recipe
+Each variant trains its (scenario, seed) runs one after another, the variants at the same
+time, one process per variant at one thread each (so that they share the machine's load;
+a variant whose runs are shorter finishes first, and the others then run alone, which
+favours them), through the training recipe
 (``recipes/bsac_freefloating.py``) with a periodic evaluation and a policy snapshot every
 ``--every`` frames. Every snapshot is then evaluated on 100 held-out episodes (seed 31337,
 the recipe's final-evaluation seed, never used in training). Per run the table gives:
@@ -37,7 +39,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "recipes"))
+sys.path.insert(0, str(ROOT))
 
 #: The training variants: recipe overrides on top of the recipe's defaults.
 VARIANTS = {
@@ -73,20 +75,36 @@ def train_cmd(variant: str, scenario: str, seed: int, folder: Path, every: int, 
             f"run.out_dir={folder}", "run.if_exists=resume"]
 
 
-def train_side_by_side(jobs: list[tuple[list[str], Path]]) -> None:
-    """Runs the commands at once (one thread each), each logging to <folder>/train.log."""
+def eval_cmd(folder: Path) -> list[str]:
+    return [sys.executable, str(ROOT / "recipes" / "evaluate_snapshots.py"), str(folder), "--episodes",
+            str(HELD_OUT_EPISODES), "--seed", str(HELD_OUT_SEED)]
+
+
+def train_queues(queues: dict[str, list[tuple[list[str], Path]]]) -> None:
+    """Runs each variant's commands one after another, the variants' queues at the same
+    time (one thread per run), each run logging to <folder>/train.log."""
+    import threading
+
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"),
            "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
-    procs = []
-    for cmd, folder in jobs:
-        folder.mkdir(parents=True, exist_ok=True)
-        log = open(folder / "train.log", "ab")
-        procs.append((subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env, cwd=ROOT), log, folder))
     failed = []
-    for p, log, folder in procs:
-        if p.wait() != 0:
-            failed.append(str(folder))
-        log.close()
+
+    def work(jobs):
+        for cmd, folder in jobs:
+            folder.mkdir(parents=True, exist_ok=True)
+            print(f"training {folder}", flush=True)
+            with open(folder / "train.log", "ab") as log:
+                # the training, then the held-out evaluation of its snapshots, in this queue
+                for c in (cmd, eval_cmd(folder)):
+                    if subprocess.run(c, stdout=log, stderr=subprocess.STDOUT, env=env, cwd=ROOT).returncode != 0:
+                        failed.append(str(folder))
+                        return
+
+    threads = [threading.Thread(target=work, args=(jobs,)) for jobs in queues.values() if jobs]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
     if failed:
         raise RuntimeError(f"training failed in {failed}; see train.log there")
 
@@ -97,9 +115,7 @@ def held_out(folder: Path) -> dict[int, float]:
     snaps = sorted((folder / "snapshots").glob("policy_*.pt"))
     rows = list(csv.DictReader(path.open())) if path.exists() else []
     if len(rows) < len(snaps) or any(int(r["seed"]) != HELD_OUT_SEED for r in rows):
-        import evaluate_snapshots
-
-        evaluate_snapshots.main([str(folder), "--episodes", str(HELD_OUT_EPISODES), "--seed", str(HELD_OUT_SEED)])
+        subprocess.run(eval_cmd(folder), check=True, cwd=ROOT)
         rows = list(csv.DictReader(path.open()))
     return {int(r["frames"]): float(r["success_rate"]) for r in rows}
 
@@ -134,21 +150,17 @@ def main(argv=None) -> dict:
     args.out.mkdir(parents=True, exist_ok=True)
     load_before = os.getloadavg()
     t0 = time.time()
-    for scenario in args.scenarios:
-        for seed in args.seeds:
-            jobs = [(train_cmd(v, scenario, seed, run_dir(args.out, v, scenario, seed), args.every, args.extra),
-                     run_dir(args.out, v, scenario, seed))
-                    for v in args.variants if not (run_dir(args.out, v, scenario, seed) / "eval.json").exists()]
-            if jobs:
-                print(f"training {scenario} seed {seed}: {[str(f.relative_to(args.out)) for _, f in jobs]}", flush=True)
-                train_side_by_side(jobs)
+    queues = {v: [(train_cmd(v, s, k, run_dir(args.out, v, s, k), args.every, args.extra), run_dir(args.out, v, s, k))
+                  for s in args.scenarios for k in args.seeds if not (run_dir(args.out, v, s, k) / "eval.json").exists()]
+              for v in args.variants}
+    train_queues(queues)
     runs = {v: {s: {k: summarize_run(run_dir(args.out, v, s, k)) for k in args.seeds} for s in args.scenarios}
             for v in args.variants}
     result = {"cpu": cpu_model(), "cores": os.cpu_count(), "threads_per_run": 1, "load_before": load_before,
               "load_after": os.getloadavg(), "wall_s": time.time() - t0, "variants": {v: VARIANTS[v] for v in args.variants},
               "extra": args.extra, "target": TARGET, "held_out": {"seed": HELD_OUT_SEED, "episodes": HELD_OUT_EPISODES},
               "runs": runs, "summary": {}}
-    lines = [f"CPU: {result['cpu']} ({result['cores']} cores); one thread per run, the variants of a (scenario, seed) "
+    lines = [f"CPU: {result['cpu']} ({result['cores']} cores); one thread per run, the variants' queues "
              f"side by side; load average {load_before[0]:.2f} before, {result['load_after'][0]:.2f} after.", "",
              "| variant | scenario | seed | steps@0.95 | wall@0.95 (min) | final held-out | relapse (min periodic after 0.95) |",
              "| --- | --- | --- | --- | --- | --- | --- |"]
