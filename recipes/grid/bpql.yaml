@@ -24,13 +24,16 @@ env:
 collector:
   frames_per_batch: 100
   init_random_frames: 10000
-optim:
+optim:  # BPQL's learner: one-step targets, plain critics, learning rate 3e-4
   utd: 1.0
   batch_size: 256
+  n_step: 1
+  lr: 0.0003
 buffer:
   size: 1000000
 network:
   hidden: 256
+  layer_norm: false
 eval:
   every: 5000
   episodes: 10

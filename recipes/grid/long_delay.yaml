@@ -14,6 +14,14 @@ defaults:
 
 collector:
   total_frames: 120000
+  init_random_frames: 5000
+# The paper's learner, pinned: the cells of this grid were trained with it (one-step targets,
+# plain critics, learning rate 3e-4), whatever the recipe's defaults become.
+optim:
+  n_step: 1
+  lr: 0.0003
+network:
+  layer_norm: false
 run:
   root: results/long_delay
   if_exists: resume

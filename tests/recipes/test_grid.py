@@ -128,3 +128,15 @@ def test_status_estimates_from_the_cells_finished_last(tmp_path, capsys):
     assert st["left_s"] == pytest.approx(900.0)
     with pytest.raises(SystemExit, match="--recent"):
         mod.main([*args, "--recent", "0"])
+
+
+@pytest.mark.parametrize("grid", ["fig5", "long_delay", "long_delay_dr", "long_delay_drf", "bpql"])
+def test_grids_pin_the_paper_learner(grid):
+    """The grids' cells were trained (or, for BPQL's, are compared) with the paper's learner:
+    one-step targets, plain critics, learning rate 3e-4, whatever the recipe's defaults are."""
+    from train_config import compose_config
+
+    cfg = compose_config([f"+grid={grid}"])
+    assert (cfg.optim.n_step, cfg.network.layer_norm, cfg.optim.lr, cfg.optim.utd, cfg.optim.batch_size) == \
+        (1, False, 0.0003, 1.0, 256)
+    assert cfg.collector.init_random_frames == (10000 if grid == "bpql" else 5000)
