@@ -5,7 +5,10 @@ same Python) for 600 frames per algorithm, fresh and resumed (300 frames, then t
 raised to 600 and the run resumed from its checkpoint), and compares ``metrics.csv`` and
 ``train_metrics.csv`` row by row in every column but the wall clock ones (``wall_s``,
 ``fps``, ``ups``), plus ``eval.json``'s success/steps/return and the final policy weights.
-A restructuring that keeps the learning prints ``same`` on every line.
+A restructuring that keeps the learning prints ``same`` on every line. Against a checkout
+from before the recipe's defaults became the faster learner (n-step targets, LayerNorm
+critics, lr 1e-3), pin the paper's learner on this side with
+``--b-extra optim.n_step=1,network.layer_norm=false,optim.lr=0.0003``.
 
     python benchmarks/learning_ab.py --a /path/to/base_checkout --b . --algorithms bsac,sacas,mapping
 """
@@ -83,9 +86,13 @@ def main(argv=None) -> int:
     p.add_argument("--b", type=Path, default=Path("."), help="the changed checkout (default: this one)")
     p.add_argument("--algorithms", default="bsac,sacas,mapping")
     p.add_argument("--extra", default="", help="more overrides for every run, comma-separated")
+    p.add_argument("--b-extra", default="", help="overrides for the --b runs only, comma-separated (e.g. "
+                   "optim.n_step=1,network.layer_norm=false,optim.lr=0.0003: the paper's learner, against a "
+                   "checkout from before the recipe's defaults became the faster one)")
     args = p.parse_args(argv)
     algos = [x for x in args.algorithms.split(",") if x]
     extra = [x for x in args.extra.split(",") if x]
+    b_extra = extra + [x for x in args.b_extra.split(",") if x]
     failed = 0
     with tempfile.TemporaryDirectory() as tmp:
         print(f"{'algorithm':<10} {'run':<8} result")
@@ -93,7 +100,7 @@ def main(argv=None) -> int:
             for resumed in (False, True):
                 kind = "resumed" if resumed else "fresh"
                 ra = train(args.a.resolve(), Path(tmp) / f"a-{algo}-{kind}", algo, resumed, extra)
-                rb = train(args.b.resolve(), Path(tmp) / f"b-{algo}-{kind}", algo, resumed, extra)
+                rb = train(args.b.resolve(), Path(tmp) / f"b-{algo}-{kind}", algo, resumed, b_extra)
                 diffs = compare(ra, rb)
                 failed += bool(diffs)
                 print(f"{algo:<10} {kind:<8} {'same' if not diffs else '; '.join(diffs)}", flush=True)

@@ -11,6 +11,19 @@ defaults:
   # under runs/hydra/ and no <script>.log in the working directory; logs go to stdout.
   - override hydra/job_logging: stdout
 
+# The learner (measured in docs/benchmarks.md#training-efficiency): 3-step targets, LayerNorm
+# critics, learning rate 1e-3, 40k env steps. The schema's own defaults (recipes/train_config.py)
+# are the paper's one-step learner at 3e-4, which is what a stored run config without these
+# keys means; the grids of recipes/grid/ pin it. `optim.n_step=1 network.layer_norm=false
+# optim.lr=0.0003 collector.total_frames=100000` trains the paper's way.
+collector:
+  total_frames: 40000
+optim:
+  n_step: 3
+  lr: 0.001
+network:
+  layer_norm: true
+
 hydra:
   output_subdir: null
   run:

@@ -269,9 +269,6 @@ def validate(cfg: DictConfig) -> DictConfig:
     if cfg.optim.n_step > 1 and cfg.algorithm not in BSAC_LOSS_ALGORITHMS:
         raise ValueError(f"optim.n_step={cfg.optim.n_step} applies to the algorithms of BSACLoss only; allowed "
                          f"algorithms: {list(BSAC_LOSS_ALGORITHMS)} (algorithm={cfg.algorithm} takes optim.n_step=1)")
-    if cfg.network.layer_norm and cfg.algorithm not in BSAC_LOSS_ALGORITHMS:
-        raise ValueError(f"network.layer_norm applies to the algorithms of BSACLoss only; allowed algorithms: "
-                         f"{list(BSAC_LOSS_ALGORITHMS)} (algorithm={cfg.algorithm})")
     check_env_section(cfg)
     if cfg.env.obstacle_layout not in OBSTACLE_LAYOUTS:
         _bad("env.obstacle_layout", cfg.env.obstacle_layout, str(list(OBSTACLE_LAYOUTS)))

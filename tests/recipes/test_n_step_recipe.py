@@ -33,15 +33,30 @@ def test_n_step_rows_in_the_buffer_and_resume(tmp_path, recipe):
     assert (~torch.isclose(disc, levels[2])).any()
     # the rewards are n-step sums: they differ from the one-step rewards of the same frames
     plain = tmp_path / "plain"
-    recipe.main([*SMALL, f"optim.gamma={gamma}", "collector.total_frames=200", f"run.out_dir={plain}"])
+    recipe.main([*SMALL, f"optim.gamma={gamma}", "optim.n_step=1", "collector.total_frames=200", f"run.out_dir={plain}"])
     one = torch.load(plain / "checkpoint.pt", weights_only=True)["buffer"]
     assert "discount" not in one
     n = one["next"]["reward"].shape[0]
     assert not torch.allclose(buf["next"]["reward"][:n], one["next"]["reward"])
 
 
-@pytest.mark.parametrize("override, algorithm", [("optim.n_step=3", "adsac"), ("network.layer_norm=true", "vdpo"),
+@pytest.mark.parametrize("override, algorithm", [("optim.n_step=3", "adsac"), ("optim.n_step=2", "vdpo"),
                                                  ("optim.n_step=0", "bsac")])
-def test_n_step_and_layer_norm_refused_where_they_do_not_apply(tmp_path, recipe, override, algorithm):
+def test_n_step_refused_where_it_does_not_apply(tmp_path, recipe, override, algorithm):
     with pytest.raises(ValueError, match=override.split("=")[0]):
         recipe.main([*SMALL, override, f"algorithm={algorithm}", f"run.out_dir={tmp_path / 'x'}"])
+
+
+def test_the_defaults_are_the_fast_learner_and_own_losses_take_one_step_targets(tmp_path, recipe):
+    """recipes/config.yaml: 3-step targets, LayerNorm critics, lr 1e-3, 40k env steps; AD-SAC
+    (a loss with targets of its own) gets optim.n_step=1 in its config, LayerNorm critics kept."""
+    import yaml
+    from train_config import compose_config
+
+    cfg = compose_config([])
+    assert (cfg.optim.n_step, cfg.network.layer_norm, cfg.optim.lr, cfg.collector.total_frames) == (3, True, 1e-3, 40000)
+    out = tmp_path / "adsac"
+    recipe.main([*SMALL, "algorithm=adsac", "collector.total_frames=200", f"run.out_dir={out}"])
+    stored = yaml.safe_load((out / "config.yaml").read_text())
+    assert (stored["optim"]["n_step"], stored["network"]["layer_norm"]) == (1, True)
+    assert "discount" not in torch.load(out / "checkpoint.pt", weights_only=True)["buffer"]
