@@ -1,0 +1,146 @@
+"""BPQL's setting on Gymnasium MuJoCo (total delay 9: d_o = 5, d_a = 4): our learning curves
+beside BPQL's published ones, a table at 50k/100k/150k/200k env steps, and the issue's targets.
+
+    python recipes/plot_gym_benchmark.py                      # results/gym_benchmark -> its gym_benchmark.{md,png,csv}
+    python recipes/plot_gym_benchmark.py --root /tmp/bpql_cells --out /tmp/plots
+
+Reads the cells of ``recipes/grid/bpql.yaml`` under ``--root``
+(``<env id>/d9-o5-jo0-ja0/<algorithm>-s<seed>/metrics.csv``: the mean return of 10
+deterministic episodes every 5k env steps), partial ones included (the table says how many
+seeds reach each step), and BPQL's curves from ``bpql_reference.json``
+(``recipes/bpql_reference.py``: read off their figure's pixels). Curves: mean over seeds with
+the min-max band; BPQL's are dashed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+ROOT = Path(__file__).resolve().parents[1]
+ENVS = {"InvertedPendulum-v5": [50_000, 100_000, 150_000], "HalfCheetah-v5": [50_000, 100_000, 150_000, 200_000]}
+ALGORITHMS = ["bsac", "sacas", "mapping"]
+LABEL = {"bsac": "BSAC", "sacas": "SACAS (augmented SAC)", "mapping": "Mapping (SAC on the delayed observation)"}
+REF_LABEL = {"BPQL": "BPQL", "Augmented SAC": "Augmented SAC", "Delayed-SAC": "Delayed-SAC"}
+LINK = "d9-o5-jo0-ja0"
+SEEDS = [0, 1, 2]
+
+
+def curves(root: Path, env_id: str, algorithm: str) -> dict[int, dict[int, float]]:
+    """{seed: {frames: eval_return}} of the cells that exist."""
+    out = {}
+    for seed in SEEDS:
+        path = root / env_id / LINK / f"{algorithm}-s{seed}" / "metrics.csv"
+        if path.exists():
+            rows = list(csv.DictReader(path.open()))
+            out[seed] = {int(r["frames"]): float(r["eval_return"]) for r in rows if r.get("eval_return")}
+    return out
+
+
+def at(c: dict[int, dict[int, float]], step: int) -> list[float]:
+    return [v[step] for v in c.values() if step in v]
+
+
+def targets(data: dict, ref: dict) -> list[str]:
+    lines = []
+    ip = data.get("InvertedPendulum-v5", {}).get("bsac", {})
+    if ip:
+        by100 = {s: max((r for f, r in v.items() if f <= 100_000), default=None) for s, v in ip.items()}
+        ok = len(by100) == len(SEEDS) and all(r is not None and r >= 950 for r in by100.values())
+        lines.append(f"- InvertedPendulum, BSAC >= 950 by 100k in every seed (the best periodic evaluation up to "
+                     f"100k): {', '.join(f's{s}: {r:.0f}' for s, r in by100.items() if r is not None)} -> "
+                     f"{'met' if ok else 'not met' if len(by100) == len(SEEDS) else 'not all seeds yet'}")
+    hc = data.get("HalfCheetah-v5", {})
+    if hc.get("bsac"):
+        bpql = ref["HalfCheetah-v5"]["curves"]["BPQL"].get("200000")
+        b = {s: v.get(200_000) for s, v in hc["bsac"].items()}
+        sa = {s: v.get(200_000) for s, v in hc.get("sacas", {}).items()}
+        done = [s for s in SEEDS if b.get(s) is not None]
+        if done and bpql:
+            mean = float(np.mean([b[s] for s in done]))
+            within = abs(mean - bpql) <= 0.25 * abs(bpql)
+            above = all(sa.get(s) is not None and b[s] > sa[s] for s in done)
+            lines.append(f"- HalfCheetah at 200k: BSAC {mean:.0f} (mean of {len(done)} seeds) against BPQL's "
+                         f"{bpql:.0f}: {'within' if within else 'not within'} 25%; above SACAS in every seed: "
+                         f"{'yes' if above else 'no'}")
+    return lines
+
+
+def main(argv=None) -> dict:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0],
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--root", type=Path, default=ROOT / "results" / "gym_benchmark", help="the grid's cells")
+    p.add_argument("--reference", type=Path, default=ROOT / "results" / "gym_benchmark" / "bpql_reference.json",
+                   help="BPQL's curves (recipes/bpql_reference.py)")
+    p.add_argument("--out", type=Path, default=None, help="output folder (default: --root)")
+    args = p.parse_args(argv)
+    out = args.out or args.root
+    ref = json.loads(args.reference.read_text())["envs"]
+    data = {e: {a: curves(args.root, e, a) for a in ALGORITHMS} for e in ENVS}
+    data = {e: {a: c for a, c in d.items() if c} for e, d in data.items()}
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from torchrl_teleop.experiment import atomic_write_bytes, figure_png
+
+    fig, axes = plt.subplots(1, len(ENVS), figsize=(6 * len(ENVS), 4.2))
+    for ax, env_id in zip(np.atleast_1d(axes), ENVS):
+        for i, (alg, c) in enumerate(data[env_id].items()):
+            steps = sorted({f for v in c.values() for f in v})
+            vals = [at(c, f) for f in steps]
+            mean = [np.mean(v) for v in vals]
+            ax.plot(steps, mean, color=f"C{i}", label=f"{LABEL[alg]} ({len(c)} seeds)")
+            ax.fill_between(steps, [min(v) for v in vals], [max(v) for v in vals], color=f"C{i}", alpha=0.2)
+        for j, (name, vals) in enumerate(ref[env_id]["curves"].items()):
+            pts = sorted((int(k), v) for k, v in vals.items() if v is not None)
+            if pts:
+                ax.plot(*zip(*pts), "--", color=f"C{j + 3}", label=f"{REF_LABEL[name]} (BPQL's plot)")
+        ax.set_title(f"{env_id}, total delay 9 (d_o 5, d_a 4)")
+        ax.set_xlabel("env steps")
+        ax.set_ylabel("mean return (10 episodes)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_bytes(out / "gym_benchmark.png", figure_png(fig))
+    plt.close(fig)
+
+    rows, md = [], ["| env | algorithm | " + " | ".join(f"{s // 1000}k" for s in ENVS["HalfCheetah-v5"]) + " |",
+                    "| --- | --- |" + " --- |" * len(ENVS["HalfCheetah-v5"])]
+    for env_id, steps in ENVS.items():
+        for alg, c in data[env_id].items():
+            cells = []
+            for s in ENVS["HalfCheetah-v5"]:
+                v = at(c, s) if s in steps else []
+                cells.append("-" if not v else f"{np.mean(v):.0f} ({min(v):.0f}-{max(v):.0f}, {len(v)} seeds)")
+                rows.append({"env": env_id, "algorithm": alg, "step": s, "mean": np.mean(v) if v else "",
+                             "min": min(v) if v else "", "max": max(v) if v else "", "seeds": len(v)})
+            md.append(f"| {env_id} | {LABEL[alg]} | " + " | ".join(cells) + " |")
+        for name, vals in ref[env_id]["curves"].items():
+            cells = [("-" if s not in steps or vals.get(str(s)) is None else f"{vals[str(s)]:.0f}")
+                     for s in ENVS["HalfCheetah-v5"]]
+            md.append(f"| {env_id} | {REF_LABEL[name]}, BPQL's plot | " + " | ".join(cells) + " |")
+    md += ["", "Targets:", *(targets(data, ref) or ["- no cell trained yet"])]
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=["env", "algorithm", "step", "mean", "min", "max", "seeds"])
+    w.writeheader()
+    w.writerows(rows)
+    atomic_write_bytes(out / "gym_benchmark.csv", buf.getvalue().encode())
+    atomic_write_bytes(out / "gym_benchmark.md", ("\n".join(md) + "\n").encode())
+    print("\n".join(md))
+    return {"data": data, "markdown": md}
+
+
+if __name__ == "__main__":
+    main()

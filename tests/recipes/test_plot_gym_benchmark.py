@@ -1,0 +1,33 @@
+"""recipes/plot_gym_benchmark.py: curves and the table from the BPQL grid's cells, beside
+BPQL's read values, and the issue's targets computed from them."""
+
+import json
+
+from _recipes import load_recipe
+
+
+def _cell(root, env_id, alg, seed, returns):
+    d = root / env_id / "d9-o5-jo0-ja0" / f"{alg}-s{seed}"
+    d.mkdir(parents=True)
+    lines = ["frames,eval_return"] + [f"{f},{r}" for f, r in returns.items()]
+    (d / "metrics.csv").write_text("\n".join(lines) + "\n")
+
+
+def test_table_and_targets(tmp_path):
+    ref = {"envs": {"InvertedPendulum-v5": {"curves": {"BPQL": {"50000": 890.0, "100000": 1005.0}}},
+                    "HalfCheetah-v5": {"curves": {"BPQL": {"200000": 3472.0}}}}}
+    (tmp_path / "ref.json").write_text(json.dumps(ref))
+    for s in range(3):
+        _cell(tmp_path, "InvertedPendulum-v5", "bsac", s, {50000: 500 + s, 100000: 1000 - 100 * (s == 2)})
+        _cell(tmp_path, "HalfCheetah-v5", "bsac", s, {200000: 3000 + s})
+        _cell(tmp_path, "HalfCheetah-v5", "sacas", s, {200000: 1000})
+    plot = load_recipe("plot_gym_benchmark")
+    res = plot.main(["--root", str(tmp_path), "--reference", str(tmp_path / "ref.json")])
+    md = "\n".join(res["markdown"])
+    assert "| InvertedPendulum-v5 | BSAC | 501 (500-502, 3 seeds) | 967 (900-1000, 3 seeds) |" in md
+    assert "| InvertedPendulum-v5 | BPQL, BPQL's plot | 890 | 1005 | - | - |" in md
+    # seed 2 peaks at 900 by 100k: the target is missed, and the line says so
+    assert "s2: 900 -> not met" in md
+    assert "BSAC 3001 (mean of 3 seeds) against BPQL's 3472: within 25%; above SACAS in every seed: yes" in md
+    assert (tmp_path / "gym_benchmark.png").stat().st_size > 1000
+    assert (tmp_path / "gym_benchmark.csv").read_text().startswith("env,algorithm,step,mean")
