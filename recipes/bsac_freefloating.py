@@ -153,15 +153,17 @@ def train(cfg: DictConfig, out: Path, resume: bool) -> dict:
     actor = make_actor(pkey, in_dim, act_spec, hidden=hidden).to(device)
     critic = make_critic(critic_dim, act_spec.shape[-1], hidden=hidden, layer_norm=cfg.network.layer_norm).to(device)
     actor_lr = cfg.optim.lr if cfg.optim.actor_lr is None else cfg.optim.actor_lr
+    target_entropy = "auto" if cfg.optim.get("target_entropy") is None else float(cfg.optim.target_entropy)
     if own_loss:
         from torchrl_teleop import objectives
 
         second = make_actor("belief", critic_dim, act_spec, hidden=hidden).to(device)
         loss = getattr(objectives, own_loss)(actor, second, critic, action_spec=act_spec, gamma=cfg.optim.gamma,
-                                             alpha_init=cfg.optim.alpha_init).to(device)
+                                             alpha_init=cfg.optim.alpha_init, target_entropy=target_entropy).to(device)
         updater = objectives.LossUpdater(loss, lr=cfg.optim.lr, actor_lr=actor_lr, tau=cfg.optim.tau)
     else:
-        loss = BSACLoss(actor, critic, action_spec=act_spec, gamma=cfg.optim.gamma, alpha_init=cfg.optim.alpha_init)
+        loss = BSACLoss(actor, critic, action_spec=act_spec, gamma=cfg.optim.gamma, alpha_init=cfg.optim.alpha_init,
+                        target_entropy=target_entropy)
         # optim.n_step > 1: rows are stored with n-step targets (the reward summed over up to
         # n steps of the episode, the next inputs from the m-th step, gamma ** m per row).
         loss.set_keys(**{**keys, **({"discount": "discount"} if n_step > 1 else {})})

@@ -88,6 +88,7 @@ class OptimSection:
     tau: float = 0.005
     alpha_init: float = 1.0
     actor_warmup: int = 0  # first updates that train the critic only (actor and alpha frozen): fine-tuning from run.init_policy
+    target_entropy: Optional[float] = None  # the temperature's entropy target; None: "auto", -dim(A) (-3 on FreeFloating)
     n_step: int = 1  # n-step targets (objectives.nstep): rewards summed over up to n steps of an episode; 1: the paper's one-step target (BSAC, SACAS, Mapping, SAC)
     actor_polyak: float = 0.0  # > 0: evaluate and ship a Polyak average of the actor (rho per update: avg = rho avg + (1 - rho) actor); 0: the actor itself
 
@@ -263,6 +264,9 @@ def validate(cfg: DictConfig) -> DictConfig:
         raise ValueError(f"optim.gamma must be in (0, 1], got {cfg.optim.gamma}")
     if not cfg.optim.tau <= 1:
         raise ValueError(f"optim.tau must be in (0, 1], got {cfg.optim.tau}")
+    if cfg.optim.target_entropy is not None and not math.isfinite(cfg.optim.target_entropy):
+        raise ValueError(f"optim.target_entropy must be null (auto: -dim(A)) or a finite number, "
+                         f"got {cfg.optim.target_entropy}")
     if not (math.isfinite(cfg.optim.actor_polyak) and 0 <= cfg.optim.actor_polyak < 1):
         raise ValueError(f"optim.actor_polyak must be in [0, 1) (0: ship the actor itself; e.g. 0.999), "
                          f"got {cfg.optim.actor_polyak}")
