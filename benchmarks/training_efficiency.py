@@ -45,8 +45,11 @@ sys.path.insert(0, str(ROOT))
 VARIANTS = {
     # the recipe's defaults (the paper's SAC settings), 80k env steps
     "today": ["collector.total_frames=80000"],
-    # 3-step targets, LayerNorm critics, learning rate 1e-3, 40k env steps
-    "fast": ["collector.total_frames=40000", "optim.n_step=3", "network.layer_norm=true", "optim.lr=0.001"],
+    # 3-step targets, LayerNorm critics, learning rate 1e-3, entropy target -6 (-2 dim(A)), 40k env steps
+    "fast": ["collector.total_frames=40000", "optim.n_step=3", "network.layer_norm=true", "optim.lr=0.001",
+             "optim.target_entropy=-6"],
+    # the same with the default entropy target -dim(A) = -3 (measured first; kept for the record)
+    "fast_te3": ["collector.total_frames=40000", "optim.n_step=3", "network.layer_norm=true", "optim.lr=0.001"],
 }
 HELD_OUT_SEED, HELD_OUT_EPISODES, TARGET, RELAPSE_FLOOR = 31337, 100, 0.95, 0.90
 
@@ -140,7 +143,7 @@ def main(argv=None) -> dict:
     p.add_argument("--out", type=Path, required=True, help="the folder of the runs and the results")
     p.add_argument("--scenarios", nargs="+", default=["c-6", "c-8"], help="delay scenarios (recipe delay=...)")
     p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2], help="training seeds")
-    p.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS),
+    p.add_argument("--variants", nargs="+", default=["today", "fast"], choices=list(VARIANTS),
                    help="variants trained side by side (see VARIANTS)")
     p.add_argument("--every", type=int, default=5000, help="frames between snapshots (and periodic evaluations)")
     p.add_argument("--extra", nargs="*", default=[], help="recipe overrides for every run (e.g. collector.total_frames=2000)")

@@ -12,7 +12,7 @@ defaults:
   - override hydra/job_logging: stdout
 
 # The learner (measured in docs/benchmarks.md#training-efficiency): 3-step targets, LayerNorm
-# critics, learning rate 1e-3, 40k env steps. The schema's own defaults (recipes/train_config.py)
+# critics, learning rate 1e-3, entropy target -6, 40k env steps. The schema's own defaults (recipes/train_config.py)
 # are the paper's one-step learner at 3e-4, which is what a stored run config without these
 # keys means; the grids of recipes/grid/ pin it. `optim.n_step=1 network.layer_norm=false
 # optim.lr=0.0003 collector.total_frames=100000` trains the paper's way.
@@ -21,6 +21,7 @@ collector:
 optim:
   n_step: 3
   lr: 0.001
+  target_entropy: -6.0  # -2 dim(A): a less random policy, whose mean (the deterministic evaluation) captures sooner
 network:
   layer_norm: true
 

@@ -29,6 +29,7 @@ optim:  # BPQL's learner: one-step targets, plain critics, learning rate 3e-4
   batch_size: 256
   n_step: 1
   lr: 0.0003
+  target_entropy: null  # auto: -dim(A)
 buffer:
   size: 1000000
 network:

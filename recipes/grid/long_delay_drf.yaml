@@ -19,6 +19,7 @@ collector:
 optim:
   n_step: 1
   lr: 0.0003
+  target_entropy: null  # auto: -dim(A)
 network:
   layer_norm: false
 env:

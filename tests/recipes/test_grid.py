@@ -137,6 +137,6 @@ def test_grids_pin_the_paper_learner(grid):
     from train_config import compose_config
 
     cfg = compose_config([f"+grid={grid}"])
-    assert (cfg.optim.n_step, cfg.network.layer_norm, cfg.optim.lr, cfg.optim.utd, cfg.optim.batch_size) == \
-        (1, False, 0.0003, 1.0, 256)
+    assert (cfg.optim.n_step, cfg.network.layer_norm, cfg.optim.lr, cfg.optim.target_entropy, cfg.optim.utd, cfg.optim.batch_size) == \
+        (1, False, 0.0003, None, 1.0, 256)
     assert cfg.collector.init_random_frames == (10000 if grid == "bpql" else 5000)

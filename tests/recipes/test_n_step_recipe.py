@@ -54,7 +54,8 @@ def test_the_defaults_are_the_fast_learner_and_own_losses_take_one_step_targets(
     from train_config import compose_config
 
     cfg = compose_config([])
-    assert (cfg.optim.n_step, cfg.network.layer_norm, cfg.optim.lr, cfg.collector.total_frames) == (3, True, 1e-3, 40000)
+    assert (cfg.optim.n_step, cfg.network.layer_norm, cfg.optim.lr, cfg.optim.target_entropy, cfg.collector.total_frames) == \
+        (3, True, 1e-3, -6.0, 40000)
     out = tmp_path / "adsac"
     recipe.main([*SMALL, "algorithm=adsac", "collector.total_frames=200", f"run.out_dir={out}"])
     stored = yaml.safe_load((out / "config.yaml").read_text())
