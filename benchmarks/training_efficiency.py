@@ -146,6 +146,8 @@ def main(argv=None) -> dict:
     p.add_argument("--variants", nargs="+", default=["today", "fast"], choices=list(VARIANTS),
                    help="variants trained side by side (see VARIANTS)")
     p.add_argument("--every", type=int, default=5000, help="frames between snapshots (and periodic evaluations)")
+    p.add_argument("--report", action="store_true",
+                   help="train nothing: the table of the runs that have finished (eval.json), as they stand")
     p.add_argument("--extra", nargs="*", default=[], help="recipe overrides for every run (e.g. collector.total_frames=2000)")
     args = p.parse_args(argv)
     if args.every < 1:
@@ -156,9 +158,11 @@ def main(argv=None) -> dict:
     queues = {v: [(train_cmd(v, s, k, run_dir(args.out, v, s, k), args.every, args.extra), run_dir(args.out, v, s, k))
                   for s in args.scenarios for k in args.seeds if not (run_dir(args.out, v, s, k) / "eval.json").exists()]
               for v in args.variants}
-    train_queues(queues)
-    runs = {v: {s: {k: summarize_run(run_dir(args.out, v, s, k)) for k in args.seeds} for s in args.scenarios}
-            for v in args.variants}
+    if not args.report:
+        train_queues(queues)
+    done = lambda v, s, k: (run_dir(args.out, v, s, k) / "eval.json").exists()  # noqa: E731
+    runs = {v: {s: {k: summarize_run(run_dir(args.out, v, s, k)) for k in args.seeds if done(v, s, k)}
+                for s in args.scenarios} for v in args.variants}
     result = {"cpu": cpu_model(), "cores": os.cpu_count(), "threads_per_run": 1, "load_before": load_before,
               "load_after": os.getloadavg(), "wall_s": time.time() - t0, "variants": {v: VARIANTS[v] for v in args.variants},
               "extra": args.extra, "target": TARGET, "held_out": {"seed": HELD_OUT_SEED, "episodes": HELD_OUT_EPISODES},
@@ -180,12 +184,12 @@ def main(argv=None) -> dict:
         walls = [r["wall_at_target"] for r in hit]
         mean_wall = statistics.mean(walls) if walls and len(hit) == len(rs) else None
         relapse_ok = all(r["relapse_min"] is None or r["relapse_min"] >= RELAPSE_FLOOR for r in rs)
-        summ = {"runs": len(rs), "at_target": len(hit),
+        summ = {"runs": len(rs), "of": len(args.scenarios) * len(args.seeds), "at_target": len(hit),
                 "worst_steps": max(r["steps_at_target"] for r in hit) if len(hit) == len(rs) else None,
                 "mean_wall_s": mean_wall, "cells_per_machine_hour": None if mean_wall is None else 3600 / mean_wall,
                 "no_relapse": relapse_ok}
         result["summary"][v] = summ
-        lines.append(f"| {v} | {len(hit)}/{len(rs)} | {summ['worst_steps'] or '-'} | {_fmt(mean_wall, 60)} | "
+        lines.append(f"| {v} | {len(hit)}/{len(rs)} (of {summ['of']}) | {summ['worst_steps'] or '-'} | {_fmt(mean_wall, 60)} | "
                      f"{_fmt(summ['cells_per_machine_hour'], digits=1)} | {'holds' if relapse_ok else 'broken'} |")
     from torchrl_teleop.files import atomic_write_bytes, atomic_write_json
 
