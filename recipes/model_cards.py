@@ -23,7 +23,8 @@ from omegaconf import OmegaConf
 
 # the recipes' own modules (run_folder, train_config, utils) sit beside this file
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from train_config import SCENARIO_DELAYS, compose_config, flat_config, load_run_config, scenario
+from train_config import (SCENARIO_DELAYS, DelaySection, TrainConfig, compose_config, flat_config, load_run_config,
+                          scenario)
 
 ROOT = Path(__file__).resolve().parents[1]
 CARDS = ROOT / "results" / "model_cards"
@@ -67,6 +68,12 @@ def stored_config(run: str | Path) -> dict:
     flat = {LEGACY_KEYS[k]: v for k, v in legacy.items()}
     if "env.obstacles" in flat:
         flat["env.obstacles"] = bool(flat["env.obstacles"])
+    # Keys the argparse recipe did not have mean the schema's defaults (what it trained:
+    # e.g. one-step targets, plain critics), as for a stored config.yaml without them.
+    schema = OmegaConf.structured(TrainConfig)
+    schema.delay = OmegaConf.structured(DelaySection)
+    for key, value in flat_config(schema).items():
+        flat.setdefault(key, value)
     return flat
 
 
