@@ -11,19 +11,10 @@ defaults:
   # under runs/hydra/ and no <script>.log in the working directory; logs go to stdout.
   - override hydra/job_logging: stdout
 
-# The learner (measured in docs/benchmarks.md#training-efficiency): 3-step targets, LayerNorm
-# critics, learning rate 1e-3, entropy target -6, 40k env steps. The schema's own defaults (recipes/train_config.py)
-# are the paper's one-step learner at 3e-4, which is what a stored run config without these
-# keys means; the grids of recipes/grid/ pin it. `optim.n_step=1 network.layer_norm=false
-# optim.lr=0.0003 collector.total_frames=100000` trains the paper's way.
-collector:
-  total_frames: 40000
-optim:
-  n_step: 3
-  lr: 0.001
-  target_entropy: -6.0  # -2 dim(A): a less random policy, whose mean (the deterministic evaluation) captures sooner
-network:
-  layer_norm: true
+# The learner is the paper's one-step SAC (the schema's defaults). The faster options measured
+# in docs/benchmarks.md#training-efficiency train with
+# `optim.n_step=3 network.layer_norm=true optim.lr=0.001 optim.target_entropy=-6`; they are not
+# the default: they do not yet reach a held-out 0.95 in every seed of c-6 / c-8 within 35k env steps.
 
 hydra:
   output_subdir: null

@@ -176,9 +176,9 @@ def test_the_generator_reads_a_legacy_config_key_by_key(cards, tmp_path, monkeyp
                                      ' "total_frames": 9000, "lr": 0.002, "obstacles": 0, "out_dir": "runs/a"}')
     monkeypatch.setattr(cards, "ROOT", tmp_path)
     # the keys the argparse recipe lacked mean the schema's defaults (the paper's one-step learner)
+    assert cards.stored_config("legacy")["optim.n_step"] == 1
     assert cards.overrides(cards.stored_config("legacy")) == [
-        "algorithm=sacas", "seed=2", "delay=r-4", "collector.total_frames=9000", "optim.lr=0.002",
-        "optim.target_entropy=null", "optim.n_step=1", "network.layer_norm=false", "run.out_dir=runs/a"]
+        "algorithm=sacas", "seed=2", "delay=r-4", "collector.total_frames=9000", "optim.lr=0.002", "run.out_dir=runs/a"]
     (run / "config.json").write_text('{"algorithm": "bsac", "seed": 0, "frobnicate": 1}')
     with pytest.raises(ValueError, match="frobnicate"):
         cards.stored_config("legacy")

@@ -47,17 +47,26 @@ def test_n_step_refused_where_it_does_not_apply(tmp_path, recipe, override, algo
         recipe.main([*SMALL, override, f"algorithm={algorithm}", f"run.out_dir={tmp_path / 'x'}"])
 
 
-def test_the_defaults_are_the_fast_learner_and_own_losses_take_one_step_targets(tmp_path, recipe):
-    """recipes/config.yaml: 3-step targets, LayerNorm critics, lr 1e-3, 40k env steps; AD-SAC
-    (a loss with targets of its own) gets optim.n_step=1 in its config, LayerNorm critics kept."""
-    import yaml
+def test_own_losses_take_one_step_targets_unless_told(tmp_path, recipe):
+    """A recipe config whose n_step is BSACLoss's (here from a preset-like override file) gives
+    AD-SAC, a loss with targets of its own, optim.n_step=1 in its config; LayerNorm critics kept.
+    The recipe's defaults are the paper's one-step learner."""
     from train_config import compose_config
 
     cfg = compose_config([])
-    assert (cfg.optim.n_step, cfg.network.layer_norm, cfg.optim.lr, cfg.optim.target_entropy, cfg.collector.total_frames) == \
-        (3, True, 1e-3, -6.0, 40000)
+    assert (cfg.optim.n_step, cfg.network.layer_norm, cfg.optim.lr, cfg.optim.target_entropy) == (1, False, 3e-4, None)
     out = tmp_path / "adsac"
-    recipe.main([*SMALL, "algorithm=adsac", "collector.total_frames=200", f"run.out_dir={out}"])
-    stored = yaml.safe_load((out / "config.yaml").read_text())
-    assert (stored["optim"]["n_step"], stored["network"]["layer_norm"]) == (1, True)
-    assert "discount" not in torch.load(out / "checkpoint.pt", weights_only=True)["buffer"]
+    utils = __import__("utils")
+    composed = compose_config([*SMALL, "algorithm=adsac", "collector.total_frames=200", f"run.out_dir={out}",
+                               "network.layer_norm=true"])
+    composed.optim.n_step = 3  # as a config file of the user's would set it
+    prepared = utils.prepare(composed, overrides=["algorithm=adsac"])
+    try:
+        stored_cfg = prepared[0]
+        assert (stored_cfg.optim.n_step, stored_cfg.network.layer_norm) == (1, True)
+    finally:
+        prepared[3].release()
+    # given explicitly, it is refused (see test_n_step_refused_where_it_does_not_apply)
+    composed.optim.n_step = 3
+    with pytest.raises(ValueError, match="optim.n_step=3 applies to the algorithms of BSACLoss only"):
+        utils.prepare(composed, overrides=["algorithm=adsac", "optim.n_step=3"])

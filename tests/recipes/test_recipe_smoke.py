@@ -329,6 +329,6 @@ def test_actor_lr_sets_the_actors_rate_only(tmp_path, recipe):
     ckpt = torch.load(out / "checkpoint.pt", weights_only=True)
     assert float([v for k, v in ckpt["loss"].items() if k.endswith("log_alpha")][0]) != 0.0  # alpha at optim.lr
     lrs = {g["name"]: g["lr"] for g in ckpt["optimizer"]["param_groups"]}
-    assert lrs == {"actor": 1e-12, "critic": 1e-3, "alpha": 1e-3}  # the recipe's optim.lr
+    assert lrs == {"actor": 1e-12, "critic": 3e-4, "alpha": 3e-4}
     with pytest.raises(ValueError, match="optim.actor_lr must be null or a finite number > 0"):
         recipe.main(["optim.actor_lr=0", f"run.out_dir={tmp_path / 'bad'}"])
