@@ -1,10 +1,10 @@
 """BPQL's setting on Gymnasium MuJoCo (total delay 9: d_o = 5, d_a = 4): our learning curves
 beside BPQL's published ones, a table at 50k/100k/150k/200k env steps, and the issue's targets.
 
-    python recipes/plot_gym_benchmark.py                      # results/gym_benchmark -> its gym_benchmark.{md,png,csv}
-    python recipes/plot_gym_benchmark.py --root /tmp/bpql_cells --out /tmp/plots
+    python recipes/plot_gym_benchmark.py                      # results/gym_benchmark -> runs/plots/gym_benchmark/gym_benchmark.{md,png,csv}
+    python recipes/plot_gym_benchmark.py --out results/gym_benchmark       # the committed tables
 
-Reads the cells of ``recipes/grid/bpql.yaml`` under ``--root``
+Reads the cells of ``recipes/grid/bpql.yaml`` under ``--cells``
 (``<env id>/d9-o5-jo0-ja0/<algorithm>-s<seed>/metrics.csv``: the mean return of 10
 deterministic episodes every 5k env steps), partial ones included (the table says how many
 seeds reach each step), and BPQL's curves from ``bpql_reference.json``
@@ -77,14 +77,14 @@ def targets(data: dict, ref: dict) -> list[str]:
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--root", type=Path, default=ROOT / "results" / "gym_benchmark", help="the grid's cells")
+    p.add_argument("--cells", type=Path, default=ROOT / "results" / "gym_benchmark", help="the folder of the grid's cells (read)")
     p.add_argument("--reference", type=Path, default=ROOT / "results" / "gym_benchmark" / "bpql_reference.json",
                    help="BPQL's curves (recipes/bpql_reference.py)")
-    p.add_argument("--out", type=Path, default=None, help="output folder (default: --root)")
+    p.add_argument("--out", type=Path, default=Path("runs") / "plots" / "gym_benchmark", help="output folder")
     args = p.parse_args(argv)
-    out = args.out or args.root
+    out = args.out
     ref = json.loads(args.reference.read_text())["envs"]
-    data = {e: {a: curves(args.root, e, a) for a in ALGORITHMS} for e in ENVS}
+    data = {e: {a: curves(args.cells, e, a) for a in ALGORITHMS} for e in ENVS}
     data = {e: {a: c for a, c in d.items() if c} for e, d in data.items()}
 
     import matplotlib

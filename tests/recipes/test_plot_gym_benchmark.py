@@ -22,7 +22,7 @@ def test_table_and_targets(tmp_path):
         _cell(tmp_path, "HalfCheetah-v5", "bsac", s, {200000: 3000 + s})
         _cell(tmp_path, "HalfCheetah-v5", "sacas", s, {200000: 1000})
     plot = load_recipe("plot_gym_benchmark")
-    res = plot.main(["--root", str(tmp_path), "--reference", str(tmp_path / "ref.json")])
+    res = plot.main(["--cells", str(tmp_path), "--reference", str(tmp_path / "ref.json"), "--out", str(tmp_path)])
     md = "\n".join(res["markdown"])
     assert "| InvertedPendulum-v5 | BSAC | 501 (500-502, 3 seeds) | 967 (900-1000, 3 seeds) |" in md
     assert "| InvertedPendulum-v5 | BPQL, BPQL's plot | 890 | 1005 | - | - |" in md
