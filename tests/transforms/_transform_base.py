@@ -15,7 +15,7 @@ layout runs, and gets the five layout checks from here:
 Each one runs ``check_env_specs``, then a rollout of ``ROLLOUT[layout]`` steps whose batch
 shape it checks, then the class's ``check_<layout>(env, td)`` with what that transform must
 show on that rollout (the default checks nothing more). The ParallelEnv is closed whatever
-happens. Its workers start with ``fork`` where the platform has it (``MP_START``).
+happens.
 
 The six other tests of torchrl's matrix (``REQUIRED``: no env, Compose, env, nn.Module, replay
 buffer, inverse) say something different for every transform, so each class writes its own:
@@ -39,10 +39,6 @@ LAYOUTS = ("single", "serial", "parallel", "trans_serial", "trans_parallel")
 REQUIRED = ("test_transform_no_env", "test_transform_compose", "test_transform_env", "test_transform_model",
             "test_transform_rb", "test_transform_inverse")
 N_ENVS = 2
-#: The ParallelEnv workers' start method: "fork" where the platform has it (a forked worker
-#: does not import torch again, about 1 s against 5-10 s for "spawn"); the factories stay
-#: picklable, so "spawn" (the only one on macOS / Windows) runs the same tests.
-MP_START = "fork" if "fork" in __import__("multiprocessing").get_all_start_methods() else "spawn"
 
 
 def mock_env() -> EnvBase:
@@ -122,7 +118,7 @@ class TransformBase:
         self._check("serial", SerialEnv(N_ENVS, transformed(case.env, case.transform)))
 
     def test_parallel_trans_env_check(self, case):
-        env = ParallelEnv(N_ENVS, transformed(case.env, case.transform), mp_start_method=MP_START)
+        env = ParallelEnv(N_ENVS, transformed(case.env, case.transform))
         try:
             self._check("parallel", env)
         finally:
@@ -132,7 +128,7 @@ class TransformBase:
         self._check("trans_serial", TransformedEnv(SerialEnv(N_ENVS, case.env), case.transform()))
 
     def test_trans_parallel_env_check(self, case):
-        env = TransformedEnv(ParallelEnv(N_ENVS, case.env, mp_start_method=MP_START), case.transform())
+        env = TransformedEnv(ParallelEnv(N_ENVS, case.env), case.transform())
         try:
             self._check("trans_parallel", env)
         finally:
