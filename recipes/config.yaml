@@ -14,7 +14,7 @@ defaults:
 # The learner is the paper's one-step SAC (the schema's defaults). The faster options measured
 # in docs/benchmarks.md#training-efficiency train with
 # `optim.n_step=3 network.layer_norm=true optim.lr=0.001 optim.target_entropy=-6`; they are not
-# the default: they do not yet reach a held-out 0.95 in every seed of c-6 / c-8 within 35k env steps.
+# the default: they reach a held-out 0.95 by 30-40k env steps in 5 of 6 runs of c-6 / c-8, not all.
 
 hydra:
   output_subdir: null
