@@ -16,14 +16,17 @@ The table gives the time per seed-update; ``vs N=1`` below 1.0 is the saving.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
-import platform
 import statistics
+import sys
 import time
+from pathlib import Path
 
 import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from machine import cpu_model  # noqa: E402  (beside this script)
 
 B, H, DX, DB, A = 256, 256, 62, 37, 3  # c-6: x_t is 62 wide, the belief 37, 3 joints
 
@@ -116,16 +119,6 @@ def _updater():
                      ("next", "reward"): torch.randn(B, 1), ("next", "done"): torch.zeros(B, 1, dtype=torch.bool),
                      ("next", "terminated"): torch.zeros(B, 1, dtype=torch.bool)}, [B])
     return lambda: upd.update(td)
-
-
-def cpu_model() -> str:
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def main(argv=None) -> dict:

@@ -29,9 +29,7 @@ from __future__ import annotations
 
 import argparse
 import csv
-import json
 import os
-import platform
 import statistics
 import subprocess
 import sys
@@ -40,6 +38,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from machine import cpu_model  # noqa: E402  (beside this script)
 
 #: The training variants: recipe overrides on top of the recipe's defaults.
 VARIANTS = {
@@ -52,16 +52,6 @@ VARIANTS = {
     "fast_te3": ["collector.total_frames=40000", "optim.n_step=3", "network.layer_norm=true", "optim.lr=0.001"],
 }
 HELD_OUT_SEED, HELD_OUT_EPISODES, TARGET, RELAPSE_FLOOR = 31337, 100, 0.95, 0.90
-
-
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def _fmt(v, scale=1.0, digits=2) -> str:
@@ -160,7 +150,9 @@ def main(argv=None) -> dict:
               for v in args.variants}
     if not args.report:
         train_queues(queues)
-    done = lambda v, s, k: (run_dir(args.out, v, s, k) / "eval.json").exists()  # noqa: E731
+    def done(v, s, k):
+        return (run_dir(args.out, v, s, k) / "eval.json").exists()
+
     runs = {v: {s: {k: summarize_run(run_dir(args.out, v, s, k)) for k in args.seeds if done(v, s, k)}
                 for s in args.scenarios} for v in args.variants}
     result = {"cpu": cpu_model(), "cores": os.cpu_count(), "threads_per_run": 1, "load_before": load_before,

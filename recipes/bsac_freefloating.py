@@ -153,7 +153,7 @@ def train(cfg: DictConfig, out: Path, resume: bool) -> dict:
     actor = make_actor(pkey, in_dim, act_spec, hidden=hidden).to(device)
     critic = make_critic(critic_dim, act_spec.shape[-1], hidden=hidden, layer_norm=cfg.network.layer_norm).to(device)
     actor_lr = cfg.optim.lr if cfg.optim.actor_lr is None else cfg.optim.actor_lr
-    target_entropy = "auto" if cfg.optim.get("target_entropy") is None else float(cfg.optim.target_entropy)
+    target_entropy = "auto" if cfg.optim.target_entropy is None else float(cfg.optim.target_entropy)
     if own_loss:
         from torchrl_teleop import objectives
 
@@ -195,7 +195,7 @@ def train(cfg: DictConfig, out: Path, resume: bool) -> dict:
             shipped.load_state_dict(ckpt["actor_polyak"])
         online_params, shipped_params = list(actor.parameters()), list(shipped.parameters())
     specs = row_specs(env, store_keys)
-    if not own_loss and n_step > 1:  # n_step_rows' discount, one float per row
+    if n_step > 1:  # n_step_rows' discount, one float per row (BSACLoss only: validate refuses the others)
         specs[("discount",)] = ((1,), torch.float32)
     check_memory(f"buffer.size={cfg.buffer.size}",
                  cfg.buffer.size * sum(math.prod(sh) * dt.itemsize for sh, dt in specs.values()))
@@ -315,8 +315,8 @@ def train(cfg: DictConfig, out: Path, resume: bool) -> dict:
         if has_success:
             ep_success.extend(nxt["success"].reshape(num_envs, -1).cpu()[dn].tolist())
         ep_lengths.extend(nxt["step_count"].reshape(num_envs, -1).cpu()[dn].tolist())
-        if not own_loss and n_step > 1:
-            rb.extend(loss.n_step_rows(batch.select(*(k for k in store_keys if k != "discount")), n_step).reshape(-1))
+        if n_step > 1:  # the discount is n_step_rows' to write
+            rb.extend(loss.n_step_rows(batch.select(*store_keys, strict=False), n_step).reshape(-1))
         else:
             rb.extend(batch.reshape(-1).select(*store_keys))
         if frames >= cfg.collector.init_random_frames and len(rb) >= cfg.optim.batch_size:

@@ -25,7 +25,6 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict
 
-from torchrl_teleop.algorithms import OWN_LOSS_ALGORITHMS
 from torchrl_teleop.scenarios import parse_scenario
 from torchrl_teleop.experiment import POLICY_KEY, atomic_write_bytes
 from torchrl_teleop.policies import check_tensors
@@ -109,12 +108,6 @@ def prepare(cfg: DictConfig, overrides=()) -> tuple[DictConfig, Path, bool, RunL
         new.run.resume = ""
         new.run.out_dir = str(out)  # the folder named, even when it was moved or copied
         cfg, resume = new, True
-    if (cfg.algorithm in OWN_LOSS_ALGORITHMS and cfg.optim.n_step > 1
-            and not any(str(o).lstrip("+").split("=")[0] == "optim.n_step" for o in overrides)):
-        # The recipe's default n-step targets are BSACLoss's; AD-SAC and VDPO compute one-step
-        # targets of their own, and their config says so (optim.n_step=3 given explicitly
-        # is refused by validate).
-        cfg = OmegaConf.merge(cfg, {"optim": {"n_step": 1}})
     validate(cfg)
     if cfg.algorithm == "sac" and cfg.delay.total:
         # Delay-free SAC never sees the link: its config says so (one folder per seed in a

@@ -3,13 +3,11 @@ the actor itself collects and learns; the average survives a resume."""
 
 import pytest
 import torch
-from _recipes import load_recipe
+from _recipes import SMALL_RUN, load_recipe
 
 from torchrl_teleop.experiment import DelayConfig, evaluate, load_policy
 
-SMALL = ["env.num_envs=2", "collector.frames_per_batch=50", "collector.init_random_frames=100", "optim.batch_size=32",
-         "network.hidden=32", "eval.every=100", "eval.episodes=2", "eval.final_episodes=2", "run.checkpoint_every=100",
-         "buffer.size=1000", "logger.train_every=100"]
+SMALL = SMALL_RUN
 
 
 @pytest.fixture(scope="module")

@@ -3,11 +3,9 @@ their discount) that survive a resume; the options are refused where they do not
 
 import pytest
 import torch
-from _recipes import load_recipe
+from _recipes import SMALL_RUN, load_recipe
 
-SMALL = ["env.num_envs=2", "collector.frames_per_batch=50", "collector.init_random_frames=100", "optim.batch_size=32",
-         "network.hidden=32", "eval.every=100", "eval.episodes=2", "eval.final_episodes=2", "run.checkpoint_every=100",
-         "buffer.size=1000", "logger.train_every=100"]
+SMALL = SMALL_RUN
 
 
 @pytest.fixture(scope="module")
@@ -47,26 +45,8 @@ def test_n_step_refused_where_it_does_not_apply(tmp_path, recipe, override, algo
         recipe.main([*SMALL, override, f"algorithm={algorithm}", f"run.out_dir={tmp_path / 'x'}"])
 
 
-def test_own_losses_take_one_step_targets_unless_told(tmp_path, recipe):
-    """A recipe config whose n_step is BSACLoss's (here from a preset-like override file) gives
-    AD-SAC, a loss with targets of its own, optim.n_step=1 in its config; LayerNorm critics kept.
-    The recipe's defaults are the paper's one-step learner."""
+def test_the_defaults_are_the_papers_one_step_learner():
     from train_config import compose_config
 
     cfg = compose_config([])
     assert (cfg.optim.n_step, cfg.network.layer_norm, cfg.optim.lr, cfg.optim.target_entropy) == (1, False, 3e-4, None)
-    out = tmp_path / "adsac"
-    utils = __import__("utils")
-    composed = compose_config([*SMALL, "algorithm=adsac", "collector.total_frames=200", f"run.out_dir={out}",
-                               "network.layer_norm=true"])
-    composed.optim.n_step = 3  # as a config file of the user's would set it
-    prepared = utils.prepare(composed, overrides=["algorithm=adsac"])
-    try:
-        stored_cfg = prepared[0]
-        assert (stored_cfg.optim.n_step, stored_cfg.network.layer_norm) == (1, True)
-    finally:
-        prepared[3].release()
-    # given explicitly, it is refused (see test_n_step_refused_where_it_does_not_apply)
-    composed.optim.n_step = 3
-    with pytest.raises(ValueError, match="optim.n_step=3 applies to the algorithms of BSACLoss only"):
-        utils.prepare(composed, overrides=["algorithm=adsac", "optim.n_step=3"])
