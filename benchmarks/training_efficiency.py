@@ -174,10 +174,10 @@ def main(argv=None) -> dict:
         rs = [r for by_k in by_s.values() for r in by_k.values()]
         hit = [r for r in rs if r["steps_at_target"] is not None]
         walls = [r["wall_at_target"] for r in hit]
-        mean_wall = statistics.mean(walls) if walls and len(hit) == len(rs) else None
+        mean_wall = statistics.mean(walls) if rs and len(hit) == len(rs) else None
         relapse_ok = all(r["relapse_min"] is None or r["relapse_min"] >= RELAPSE_FLOOR for r in rs)
         summ = {"runs": len(rs), "of": len(args.scenarios) * len(args.seeds), "at_target": len(hit),
-                "worst_steps": max(r["steps_at_target"] for r in hit) if len(hit) == len(rs) else None,
+                "worst_steps": max(r["steps_at_target"] for r in hit) if rs and len(hit) == len(rs) else None,
                 "mean_wall_s": mean_wall, "cells_per_machine_hour": None if mean_wall is None else 3600 / mean_wall,
                 "no_relapse": relapse_ok}
         result["summary"][v] = summ
