@@ -114,6 +114,8 @@ def train(cfg: DictConfig, out: Path, resume: bool) -> dict:
     env_kwargs = {"obstacles": cfg.env.obstacle_layout, "C_obs": float(cfg.env.c_obs)} if cfg.env.obstacles else {}
     if cfg.env.obstacles and cfg.env.terminate_on_collision:
         env_kwargs["terminate_on_collision"] = True
+    if cfg.env.get("max_episode_steps") is not None:  # (a config stored before the option has no key)
+        env_kwargs["max_episode_steps"] = int(cfg.env.max_episode_steps)
     # env.name=gym | dm_control: the Gymnasium id / dm_control task env.id, env.kwargs its
     # arguments (gym.make's, the task's), through the same delay stack and loss.
     env_name, env_id = cfg.env.name, (cfg.env.id or None)

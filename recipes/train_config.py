@@ -69,6 +69,7 @@ class EnvSection:
     terminate_on_collision: bool = False  # with obstacles: the first contact ends the episode
     randomize_faults: bool = False  # training robots draw weak actuators and joint failures (envs.FaultRandomization); run folder <algorithm>-dr
     randomize_friction: bool = False  # with randomize_faults: also unmodelled joint friction (FaultRandomization.friction_prob=0.5); run folder <algorithm>-drf
+    max_episode_steps: Optional[int] = None  # FreeFloating's truncation horizon T (training and evaluation); None: the paper's 250
 
 
 @dataclass
@@ -299,7 +300,7 @@ def validate(cfg: DictConfig) -> DictConfig:
 
 
 #: EnvSection's FreeFloating fields that a Gymnasium or dm_control env refuses when set.
-FREEFLOATING_ONLY = ("obstacles", "terminate_on_collision", "randomize_faults", "randomize_friction")
+FREEFLOATING_ONLY = ("obstacles", "terminate_on_collision", "randomize_faults", "randomize_friction", "max_episode_steps")
 
 
 def check_env_section(cfg: DictConfig) -> None:
@@ -311,6 +312,10 @@ def check_env_section(cfg: DictConfig) -> None:
     env = cfg.env
     check_env(env.name, env.id or None)
     if env.name == "freefloating":
+        horizon = env.get("max_episode_steps")
+        if horizon is not None and (isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1):
+            raise ValueError(f"env.max_episode_steps must be null (the paper's 250) or an integer >= 1 (env steps), "
+                             f"got {horizon!r}")
         if env.kwargs:
             raise ValueError(f"env.kwargs={dict(env.kwargs)} are a Gymnasium or dm_control env's arguments; FreeFloating's "
                              "options are the other env.* keys (env.obstacles, env.c_obs, ...)")
@@ -318,7 +323,7 @@ def check_env_section(cfg: DictConfig) -> None:
     bad = [f"env.{k}" for k in FREEFLOATING_ONLY if env.get(k)]
     if bad:
         raise ValueError(f"{bad} are FreeFloating's options; env.name={env.name} takes none (its own arguments go "
-                         "in env.kwargs)")
+                         "in env.kwargs, e.g. env.kwargs.max_episode_steps for a Gymnasium id)")
 
 
 def env_dir(cfg: DictConfig) -> str:

@@ -5,8 +5,11 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+#: Episodes of 50 steps instead of 250 (env.max_episode_steps): the evaluations are most of a
+#: tiny run's time, and no test of a tiny run needs the paper's horizon.
+SHORT_EPISODES = "env.max_episode_steps=50"
 #: A training of a few hundred frames in seconds: the recipe's overrides for tests that run it.
-SMALL_RUN = ["env.num_envs=2", "collector.frames_per_batch=50", "collector.init_random_frames=100", "optim.batch_size=32",
+SMALL_RUN = [SHORT_EPISODES, "env.num_envs=2", "collector.frames_per_batch=50", "collector.init_random_frames=100", "optim.batch_size=32",
              "network.hidden=32", "eval.every=100", "eval.episodes=2", "eval.final_episodes=2",
              "run.checkpoint_every=100", "buffer.size=1000", "logger.train_every=100"]
 

@@ -14,3 +14,17 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 _TESTS = str(Path(__file__).resolve().parent)
 if _TESTS not in sys.path:
     sys.path.insert(0, _TESTS)
+
+
+# The longest tests first (marked slow, then the folders that train or spawn processes): with
+# pytest-xdist both workers start on them, and the short ones fill the end, so that neither
+# worker idles while the other finishes a long test. Within a group the order is unchanged.
+_HEAVY = ("recipes", "reliability", "newcomer", "link", "docs")
+
+
+def pytest_collection_modifyitems(config, items):
+    def group(item):
+        folder = Path(str(item.fspath)).parent.name
+        return 0 if item.get_closest_marker("slow") else 1 if folder in _HEAVY else 2
+
+    items.sort(key=group)

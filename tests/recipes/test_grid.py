@@ -8,11 +8,11 @@ import sys
 from pathlib import Path
 
 import pytest
-from _recipes import load_recipe
+from _recipes import SHORT_EPISODES, load_recipe
 
 ROOT = Path(__file__).resolve().parents[2]
 RECIPE = ROOT / "recipes" / "bsac_freefloating.py"
-TINY = ["env.num_envs=2", "collector.frames_per_batch=50", "collector.init_random_frames=100",
+TINY = [SHORT_EPISODES, "env.num_envs=2", "collector.frames_per_batch=50", "collector.init_random_frames=100",
         "optim.batch_size=32", "network.hidden=32", "eval.every=150", "eval.episodes=2", "eval.final_episodes=2",
         "run.checkpoint_every=100", "buffer.size=2000"]
 
@@ -35,38 +35,31 @@ def _status():
 @pytest.mark.slow
 def test_grid_rerun_skips_finished_resumes_partial_and_starts_the_rest(tmp_path):
     g = tmp_path / "grid"
-    out = _grid(tmp_path, "delay=c-2,r-2", "algorithm=bsac,sac")
     cells = [g / "c-2" / "bsac-s0", g / "r-2" / "bsac-s0", g / "none" / "sac-s0"]
-    for c in cells:
-        assert (c / "eval.json").exists(), out
-    assert "none/sac-s0: finished (eval.json exists); skipped" in out  # SAC is trained once, under c-2
-    r2 = json.loads((cells[1] / "eval.json").read_text())["config"]
-    assert r2["delay"] == {"total": 2, "obs": None, "obs_jitter": 1, "action_jitter": 0, "initial": "zeros", "history": None,
-                           "age_scale": "link"}
+    # A first grid trains c-2 and delay-free SAC (200 frames); r-2 is never started.
+    _grid(tmp_path, "delay=c-2", "algorithm=bsac,sac", "collector.total_frames=200")
+    assert (cells[0] / "eval.json").exists() and (cells[2] / "eval.json").exists() and not cells[1].exists()
     assert json.loads((cells[2] / "eval.json").read_text())["config"]["delay"]["total"] == 0
-
     st = _status().status(g, [0], ["c-2", "r-2"], ["bsac"], total_frames=300)
-    assert [r["state"] for r in st["rows"]] == ["done", "done", "done"]
+    assert [r["state"] for r in st["rows"]] == ["done", "empty", "done"]
 
-    # Make c-2 partial (a kill after its 200-frame checkpoint), r-2 never started; keep SAC finished.
-    import shutil
+    # Make c-2 partial (a kill after its 200-frame checkpoint); keep SAC finished.
     import torch
 
     done_sac = (cells[2] / "eval.json").read_bytes()
-    shutil.rmtree(cells[1])
     (cells[0] / "eval.json").unlink()
-    ckpt = torch.load(cells[0] / "checkpoint.pt", weights_only=True)
-    assert ckpt["frames"] == 300
-    partial = tmp_path / "partial"
-    _grid(tmp_path, "delay=c-2", "algorithm=bsac", "collector.total_frames=200", root=partial)
-    shutil.copy(partial / "c-2" / "bsac-s0" / "checkpoint.pt", cells[0] / "checkpoint.pt")
+    assert torch.load(cells[0] / "checkpoint.pt", weights_only=True)["frames"] == 200
     st = _status().status(g, [0], ["c-2", "r-2"], ["bsac"], total_frames=300)
     assert [r["state"] for r in st["rows"]] == ["partial", "empty", "done"]
 
     out = _grid(tmp_path, "delay=c-2,r-2", "algorithm=bsac,sac")
     assert f"resumed {cells[0]} at 200 frames" in out
+    assert "none/sac-s0: finished (eval.json exists); skipped" in out  # SAC is trained once, under c-2
     assert (cells[2] / "eval.json").read_bytes() == done_sac  # finished: untouched
-    assert json.loads((cells[1] / "eval.json").read_text())["frames"] == 300  # started and finished
+    r2 = json.loads((cells[1] / "eval.json").read_text())
+    assert r2["frames"] == 300  # started and finished
+    assert r2["config"]["delay"] == {"total": 2, "obs": None, "obs_jitter": 1, "action_jitter": 0, "initial": "zeros",
+                                     "history": None, "age_scale": "link"}
     ev = json.loads((cells[0] / "eval.json").read_text())
     assert ev["frames"] == 300 and ev["updates"] == 250  # 200-frame checkpoint + 100 frames at UTD 1
     st = _status().status(g, [0], ["c-2", "r-2"], ["bsac"], total_frames=300)

@@ -7,13 +7,13 @@ import csv
 
 import pytest
 import torch
-from _recipes import load_recipe
+from _recipes import SHORT_EPISODES, load_recipe
 
 from torchrl_teleop.experiment import DelayConfig, evaluate, load_policy
 from torchrl_teleop.objectives import ADSACLoss, VDPOLoss
 from train_config import compose_config, validate
 
-SMALL = ["env.num_envs=2", "collector.frames_per_batch=50", "collector.init_random_frames=100", "optim.batch_size=32",
+SMALL = [SHORT_EPISODES, "env.num_envs=2", "collector.frames_per_batch=50", "collector.init_random_frames=100", "optim.batch_size=32",
          "network.hidden=32", "eval.every=150", "eval.episodes=2", "eval.final_episodes=2", "run.checkpoint_every=100",
          "buffer.size=2000", "logger.train_every=100", "delay=c-4"]
 
@@ -48,7 +48,7 @@ def test_trains_resumes_and_ships_a_policy(tmp_path, recipe, algorithm, terms):
     # the policy that acted is the augmented-state actor, a plain policy file
     actor, meta = load_policy(out / "policy.pt")
     assert meta["algorithm"] == algorithm and meta["in_dim"] == 37 + 4 * 3 + 1
-    res = evaluate(actor, DelayConfig(delay=4), algorithm, episodes=2, seed=31337, meta=meta)
+    res = evaluate(actor, DelayConfig(delay=4), algorithm, episodes=2, seed=31337, meta=meta, env_kwargs=meta["env_kwargs"])
     assert res["success_rate"] == final2["success_rate"] and res["steps_mean"] == final2["steps_mean"]
 
 

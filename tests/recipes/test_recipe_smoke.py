@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from _recipes import load_recipe
+from _recipes import SHORT_EPISODES, load_recipe
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -24,7 +24,7 @@ def evaluate_script():
     return load_recipe("evaluate")
 
 
-SMALL = ["env.num_envs=2", "collector.frames_per_batch=50", "collector.init_random_frames=100", "optim.batch_size=32",
+SMALL = [SHORT_EPISODES, "env.num_envs=2", "collector.frames_per_batch=50", "collector.init_random_frames=100", "optim.batch_size=32",
          "network.hidden=32", "eval.every=150", "eval.episodes=2", "eval.final_episodes=3", "run.checkpoint_every=100",
          "buffer.size=2000", "logger.train_every=100"]
 
@@ -86,6 +86,8 @@ def test_recipe_trains_resumes_and_evaluates(tmp_path, algorithm, recipe, evalua
         (["env.obstacles=true", "env.c_obs=5"], "env.c_obs"),
         (["env.c_obs=nan"], "env.c_obs"),
         (["env.obstacles=true", "env.obstacle_layout=ring"], "env.obstacle_layout"),
+        (["env.max_episode_steps=0"], "env.max_episode_steps"),
+        (["env.name=gym", "env.id=Pendulum-v1", "env.max_episode_steps=50"], "env.kwargs.max_episode_steps"),
         (["optim.utd=nan"], "optim.utd"),
         (["optim.lr=nan"], "optim.lr"),
         (["optim.gamma=1.5"], "optim.gamma"),
@@ -188,7 +190,7 @@ def test_recipe_obstacle_task_uses_c_obs(tmp_path, recipe):
     rows = _rows(out / "metrics.csv")
     assert 0.0 <= float(rows[-1]["eval_collision"]) <= 1.0
     _, loaded = load_policy(out / "policy.pt")
-    assert loaded["env_kwargs"] == {"obstacles": "side", "C_obs": -7.0}
+    assert loaded["env_kwargs"] == {"obstacles": "side", "C_obs": -7.0, "max_episode_steps": 50}  # the task as trained
 
 
 class _Boom:
