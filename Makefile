@@ -21,7 +21,7 @@ run: $(BIN)/.installed
 	MUJOCO_GL=egl $(BIN)/python recipes/bsac_freefloating.py $(ARGS)
 
 test: $(BIN)/.installed
-	MUJOCO_GL=egl $(BIN)/python -m pytest -q -n 2 tests
+	MUJOCO_GL=egl $(BIN)/python -m pytest -q -n 2 --dist worksteal tests
 
 bench: $(BIN)/.installed
 	$(BIN)/python benchmarks/env_throughput.py

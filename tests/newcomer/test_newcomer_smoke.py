@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from _recipes import load_recipe
+from _recipes import SHORT_EPISODES, load_recipe
 
 from train_config import compose_config, run_dir, validate
 
@@ -41,7 +41,7 @@ def test_the_smoke_preset_trains_and_evaluates(recipe, tmp_path):
     assert (out / "policy.pt").exists()
     # Rerunning the smoke command replaces its folder instead of refusing.
     assert recipe.main(["+preset=smoke", f"run.out_dir={out}", "collector.total_frames=200",
-                        "collector.init_random_frames=100", "eval.every=100"])["frames"] == 200
+                        "collector.init_random_frames=100", "eval.every=100", SHORT_EPISODES])["frames"] == 200
 
 
 @pytest.mark.parametrize("overrides, fix", [

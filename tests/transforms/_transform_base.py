@@ -15,7 +15,8 @@ layout runs, and gets the five layout checks from here:
 Each one runs ``check_env_specs``, then a rollout of ``ROLLOUT[layout]`` steps whose batch
 shape it checks, then the class's ``check_<layout>(env, td)`` with what that transform must
 show on that rollout (the default checks nothing more). The ParallelEnv is closed whatever
-happens.
+happens. Its workers start with ``fork`` where the platform has it (``MP_START``); the
+factories are pickled all the same, so that what ``spawn`` needs (macOS, Windows) is checked.
 
 The six other tests of torchrl's matrix (``REQUIRED``: no env, Compose, env, nn.Module, replay
 buffer, inverse) say something different for every transform, so each class writes its own:
@@ -26,6 +27,7 @@ a test that silently goes missing).
 from __future__ import annotations
 
 import functools
+import pickle
 from dataclasses import dataclass
 from typing import Callable
 
@@ -39,6 +41,10 @@ LAYOUTS = ("single", "serial", "parallel", "trans_serial", "trans_parallel")
 REQUIRED = ("test_transform_no_env", "test_transform_compose", "test_transform_env", "test_transform_model",
             "test_transform_rb", "test_transform_inverse")
 N_ENVS = 2
+#: The ParallelEnv workers' start method: "fork" where the platform has it (a forked worker
+#: does not import torch again, about 1 s against 5-10 s for "spawn"); the factories stay
+#: picklable, so "spawn" (the only one on macOS / Windows) runs the same tests.
+MP_START = "fork" if "fork" in __import__("multiprocessing").get_all_start_methods() else "spawn"
 
 
 def mock_env() -> EnvBase:
@@ -118,7 +124,9 @@ class TransformBase:
         self._check("serial", SerialEnv(N_ENVS, transformed(case.env, case.transform)))
 
     def test_parallel_trans_env_check(self, case):
-        env = ParallelEnv(N_ENVS, transformed(case.env, case.transform))
+        factory = transformed(case.env, case.transform)
+        pickle.loads(pickle.dumps(factory))  # spawn pickles it
+        env = ParallelEnv(N_ENVS, factory, mp_start_method=MP_START)
         try:
             self._check("parallel", env)
         finally:
@@ -128,7 +136,8 @@ class TransformBase:
         self._check("trans_serial", TransformedEnv(SerialEnv(N_ENVS, case.env), case.transform()))
 
     def test_trans_parallel_env_check(self, case):
-        env = TransformedEnv(ParallelEnv(N_ENVS, case.env), case.transform())
+        pickle.loads(pickle.dumps(case.env))  # spawn pickles it
+        env = TransformedEnv(ParallelEnv(N_ENVS, case.env, mp_start_method=MP_START), case.transform())
         try:
             self._check("trans_parallel", env)
         finally:
