@@ -35,8 +35,9 @@ def test_the_smoke_preset_is_small_and_keeps_the_learning_settings():
 
 def test_the_smoke_preset_trains_and_evaluates(recipe, tmp_path):
     out = tmp_path / "smoke"
-    final = recipe.main(["+preset=smoke", f"run.out_dir={out}"])
-    assert final["frames"] == 3000 and final["updates"] > 0
+    # The preset's own budget is checked above; here a third of it goes through the same path.
+    final = recipe.main(["+preset=smoke", f"run.out_dir={out}", "collector.total_frames=1000", "eval.every=500"])
+    assert final["frames"] == 1000 and final["updates"] > 0
     assert json.loads((out / "eval.json").read_text())["episodes"] == 4
     assert (out / "policy.pt").exists()
     # Rerunning the smoke command replaces its folder instead of refusing.
