@@ -69,19 +69,19 @@ def test_grid_rerun_skips_finished_resumes_partial_and_starts_the_rest(tmp_path)
 @pytest.mark.slow
 def test_grid_on_submitit_local_executor(tmp_path):
     pytest.importorskip("hydra_plugins.hydra_submitit_launcher")
-    out = _grid(tmp_path, "delay=c-2,r-2", "algorithm=bsac", "hydra/launcher=submitit_local",
+    # one cell: the launcher's own path (the job pickled, run in its process, the run folder under
+    # run.root); several cells of one grid are the basic launcher's test above
+    out = _grid(tmp_path, "delay=r-2", "algorithm=bsac", "hydra/launcher=submitit_local",
                 "hydra.launcher.timeout_min=15", "hydra.launcher.cpus_per_task=1")
-    for sc in ("c-2", "r-2"):
-        assert json.loads((tmp_path / "grid" / sc / "bsac-s0" / "eval.json").read_text())["frames"] == 300, out
+    assert json.loads((tmp_path / "grid" / "r-2" / "bsac-s0" / "eval.json").read_text())["frames"] == 300, out
 
 
 @pytest.mark.slow
 def test_grid_on_ray(tmp_path):
     pytest.importorskip("ray", reason="Ray is in the [dev] and [ray] extras")
-    out = _grid(tmp_path, "delay=c-2,r-2", "algorithm=bsac", "hydra/launcher=ray",
-                "+hydra.launcher.init_kwargs.num_cpus=2", "+hydra.launcher.init_kwargs.include_dashboard=false")
-    for sc in ("c-2", "r-2"):
-        assert json.loads((tmp_path / "grid" / sc / "bsac-s0" / "eval.json").read_text())["frames"] == 300, out
+    out = _grid(tmp_path, "delay=r-2", "algorithm=bsac", "hydra/launcher=ray",
+                "+hydra.launcher.init_kwargs.num_cpus=1", "+hydra.launcher.init_kwargs.include_dashboard=false")
+    assert json.loads((tmp_path / "grid" / "r-2" / "bsac-s0" / "eval.json").read_text())["frames"] == 300, out
 
 
 def test_status_lists_cells_in_grid_order_and_the_files_to_commit(tmp_path, capsys):
