@@ -163,11 +163,21 @@ def test_resume_cuts_metrics_and_snapshots_back_to_the_checkpoint(tmp_path, reci
     assert sorted(p.name for p in (out / "snapshots").glob("*.pt")) == ["policy_00000150.pt", "policy_00000300.pt"]
 
 
-@pytest.mark.parametrize("override", ["network.hidden=64", "algorithm=sac", "optim.lr=nan", "delay=c-8"])
-def test_a_refused_resume_writes_nothing(tmp_path, recipe, override):
-    out = tmp_path / "run"
+@pytest.fixture(scope="module")
+def partial_run(tmp_path_factory, recipe):
+    """A run killed after its 200-frame checkpoint (its eval.json removed), trained once."""
+    out = tmp_path_factory.mktemp("partial") / "run"
     recipe.main(["collector.total_frames=200", f"run.out_dir={out}", *SMALL])
     (out / "eval.json").unlink()
+    return out
+
+
+@pytest.mark.parametrize("override", ["network.hidden=64", "algorithm=sac", "optim.lr=nan", "delay=c-8"])
+def test_a_refused_resume_writes_nothing(tmp_path, recipe, partial_run, override):
+    import shutil
+
+    out = tmp_path / "run"
+    shutil.copytree(partial_run, out)  # each case refuses, then resumes, its own copy
     before = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
     with pytest.raises(ValueError):
         recipe.main([f"run.resume={out}", override])

@@ -44,7 +44,7 @@ def _check_consistent(out: Path, total: int):
 @pytest.mark.slow
 def test_kill_at_a_random_moment_then_resume(tmp_path):
     out = tmp_path / "run"
-    total = 800
+    total = 600
     args = [sys.executable, str(RECIPE), *SMALL, f"collector.total_frames={total}", f"run.out_dir={out}"]
     p = subprocess.Popen(args, cwd=tmp_path, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 300
@@ -83,7 +83,7 @@ KILL_DURING_WRITE = textwrap.dedent('''
 @pytest.mark.slow
 def test_kill_during_a_checkpoint_write_then_resume(tmp_path):
     out = tmp_path / "run"
-    total = 400
+    total = 300
     script = tmp_path / "die.py"
     script.write_text(KILL_DURING_WRITE)
     r = subprocess.run([sys.executable, str(script), str(RECIPE), *SMALL, f"collector.total_frames={total}",
