@@ -50,6 +50,9 @@ VARIANTS = {
              "optim.target_entropy=-6"],
     # the same with the default entropy target -dim(A) = -3 (measured first; kept for the record)
     "fast_te3": ["collector.total_frames=40000", "optim.n_step=3", "network.layer_norm=true", "optim.lr=0.001"],
+    # fast with the temperature starting at 0.1 instead of 1.0 (probed on an AMD EPYC; kept for the record)
+    "fast_a01": ["collector.total_frames=40000", "optim.n_step=3", "network.layer_norm=true", "optim.lr=0.001",
+                 "optim.target_entropy=-6", "optim.alpha_init=0.1"],
 }
 HELD_OUT_SEED, HELD_OUT_EPISODES, TARGET, RELAPSE_FLOOR = 31337, 100, 0.95, 0.90
 
