@@ -9,9 +9,16 @@ ROOT = Path(__file__).resolve().parents[1]
 #: tiny run's time, and no test of a tiny run needs the paper's horizon.
 SHORT_EPISODES = "env.max_episode_steps=50"
 #: A training of a few hundred frames in seconds: the recipe's overrides for tests that run it.
-SMALL_RUN = [SHORT_EPISODES, "env.num_envs=2", "collector.frames_per_batch=50", "collector.init_random_frames=100", "optim.batch_size=32",
-             "network.hidden=32", "eval.every=100", "eval.episodes=2", "eval.final_episodes=2",
+SMALL_RUN = [SHORT_EPISODES, "env.num_envs=2", "collector.frames_per_batch=50", "collector.init_random_frames=100",
+             "optim.batch_size=32", "network.hidden=32", "eval.every=100", "eval.episodes=2", "eval.final_episodes=2",
              "run.checkpoint_every=100", "buffer.size=1000", "logger.train_every=100"]
+
+
+def small_run(*overrides: str) -> list[str]:
+    """:data:`SMALL_RUN` with ``overrides`` (``key=value``) in place of its own value of a key,
+    or added after it."""
+    keys = {o.split("=", 1)[0] for o in overrides}
+    return [o for o in SMALL_RUN if o.split("=", 1)[0] not in keys] + list(overrides)
 
 
 def load_recipe(name: str, alias: str | None = None):

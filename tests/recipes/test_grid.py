@@ -8,13 +8,11 @@ import sys
 from pathlib import Path
 
 import pytest
-from _recipes import SHORT_EPISODES, load_recipe
+from _recipes import load_recipe, small_run
 
 ROOT = Path(__file__).resolve().parents[2]
 RECIPE = ROOT / "recipes" / "bsac_freefloating.py"
-TINY = [SHORT_EPISODES, "env.num_envs=2", "collector.frames_per_batch=50", "collector.init_random_frames=100",
-        "optim.batch_size=32", "network.hidden=32", "eval.every=150", "eval.episodes=2", "eval.final_episodes=2",
-        "run.checkpoint_every=100", "buffer.size=2000"]
+TINY = small_run("eval.every=150", "buffer.size=2000")
 
 
 def _grid(tmp_path, *extra, root=None, timeout=900):

@@ -7,15 +7,13 @@ import csv
 
 import pytest
 import torch
-from _recipes import SHORT_EPISODES, load_recipe
+from _recipes import load_recipe, small_run
 
 from torchrl_teleop.experiment import DelayConfig, evaluate, load_policy
 from torchrl_teleop.objectives import ADSACLoss, VDPOLoss
 from train_config import compose_config, validate
 
-SMALL = [SHORT_EPISODES, "env.num_envs=2", "collector.frames_per_batch=50", "collector.init_random_frames=100", "optim.batch_size=32",
-         "network.hidden=32", "eval.every=150", "eval.episodes=2", "eval.final_episodes=2", "run.checkpoint_every=100",
-         "buffer.size=2000", "logger.train_every=100", "delay=c-4"]
+SMALL = small_run("eval.every=150", "buffer.size=2000", "delay=c-4")
 
 
 @pytest.fixture(scope="module")

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from _recipes import SHORT_EPISODES, load_recipe
+from _recipes import load_recipe, small_run
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -24,9 +24,7 @@ def evaluate_script():
     return load_recipe("evaluate")
 
 
-SMALL = [SHORT_EPISODES, "env.num_envs=2", "collector.frames_per_batch=50", "collector.init_random_frames=100", "optim.batch_size=32",
-         "network.hidden=32", "eval.every=150", "eval.episodes=2", "eval.final_episodes=3", "run.checkpoint_every=100",
-         "buffer.size=2000", "logger.train_every=100"]
+SMALL = small_run("eval.every=150", "eval.final_episodes=3", "buffer.size=2000")
 
 
 def _rows(path):

@@ -15,13 +15,11 @@ from pathlib import Path
 
 import pytest
 import torch
-from _recipes import SHORT_EPISODES, load_recipe
+from _recipes import load_recipe, small_run
 
 ROOT = Path(__file__).resolve().parents[2]
 RECIPE = ROOT / "recipes" / "bsac_freefloating.py"
-SMALL = [SHORT_EPISODES, "env.num_envs=2", "collector.frames_per_batch=50", "collector.init_random_frames=100", "optim.batch_size=32",
-         "network.hidden=32", "eval.every=100", "eval.episodes=2", "eval.final_episodes=2", "run.checkpoint_every=100",
-         "buffer.size=5000", "logger.train_every=50"]
+SMALL = small_run("buffer.size=5000", "logger.train_every=50")
 ENV = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
 
 

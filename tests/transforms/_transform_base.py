@@ -27,6 +27,7 @@ a test that silently goes missing).
 from __future__ import annotations
 
 import functools
+import multiprocessing
 import pickle
 from dataclasses import dataclass
 from typing import Callable
@@ -44,7 +45,7 @@ N_ENVS = 2
 #: The ParallelEnv workers' start method: "fork" where the platform has it (a forked worker
 #: does not import torch again, about 1 s against 5-10 s for "spawn"); the factories stay
 #: picklable, so "spawn" (the only one on macOS / Windows) runs the same tests.
-MP_START = "fork" if "fork" in __import__("multiprocessing").get_all_start_methods() else "spawn"
+MP_START = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
 
 
 def mock_env() -> EnvBase:
