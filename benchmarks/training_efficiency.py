@@ -53,6 +53,13 @@ VARIANTS = {
     # fast with the temperature starting at 0.1 instead of 1.0 (probed on an AMD EPYC; kept for the record)
     "fast_a01": ["collector.total_frames=40000", "optim.n_step=3", "network.layer_norm=true", "optim.lr=0.001",
                  "optim.target_entropy=-6", "optim.alpha_init=0.1"],
+    # CrossQ (Bhatt et al., ICLR 2024): batch-normalised critics without target networks, the
+    # actor every 3rd update, Adam beta1 0.5, learning rate 1e-3; one-step targets, 40k env steps
+    "crossq": ["collector.total_frames=40000", "optim.crossq=true", "optim.actor_every=3", "optim.adam_beta1=0.5",
+               "optim.lr=0.001"],
+    # CrossQ's critics with fast's 3-step targets and entropy target -6
+    "crossq_n3": ["collector.total_frames=40000", "optim.crossq=true", "optim.actor_every=3", "optim.adam_beta1=0.5",
+                  "optim.lr=0.001", "optim.n_step=3", "optim.target_entropy=-6"],
 }
 HELD_OUT_SEED, HELD_OUT_EPISODES, TARGET, RELAPSE_FLOOR = 31337, 100, 0.95, 0.90
 

@@ -153,7 +153,10 @@ def train(cfg: DictConfig, out: Path, resume: bool) -> dict:
     check_memory(f"network.hidden={cfg.network.hidden}",
                  network_bytes(cfg.network.hidden, in_dim, critic_dim, act_spec.shape[-1]))
     actor = make_actor(pkey, in_dim, act_spec, hidden=hidden).to(device)
-    critic = make_critic(critic_dim, act_spec.shape[-1], hidden=hidden, layer_norm=cfg.network.layer_norm).to(device)
+    # optim.crossq: CrossQ's batch-normalised critics, trained without a target network.
+    crossq = bool(cfg.optim.get("crossq", False))
+    critic = make_critic(critic_dim, act_spec.shape[-1], hidden=hidden, layer_norm=cfg.network.layer_norm,
+                         batch_norm=crossq).to(device)
     actor_lr = cfg.optim.lr if cfg.optim.actor_lr is None else cfg.optim.actor_lr
     target_entropy = "auto" if cfg.optim.target_entropy is None else float(cfg.optim.target_entropy)
     if own_loss:
@@ -165,12 +168,13 @@ def train(cfg: DictConfig, out: Path, resume: bool) -> dict:
         updater = objectives.LossUpdater(loss, lr=cfg.optim.lr, actor_lr=actor_lr, tau=cfg.optim.tau)
     else:
         loss = BSACLoss(actor, critic, action_spec=act_spec, gamma=cfg.optim.gamma, alpha_init=cfg.optim.alpha_init,
-                        target_entropy=target_entropy)
+                        target_entropy=target_entropy, crossq=crossq)
         # optim.n_step > 1: rows are stored with n-step targets (the reward summed over up to
         # n steps of the episode, the next inputs from the m-th step, gamma ** m per row).
         loss.set_keys(**{**keys, **({"discount": "discount"} if n_step > 1 else {})})
         loss = loss.to(device)
-        updater = BSACUpdater(loss, lr=cfg.optim.lr, actor_lr=actor_lr, tau=cfg.optim.tau)
+        updater = BSACUpdater(loss, lr=cfg.optim.lr, actor_lr=actor_lr, tau=cfg.optim.tau,
+                              actor_every=cfg.optim.get("actor_every", 1), betas=(cfg.optim.get("adam_beta1", 0.9), 0.999))
     # optim.actor_warmup: the first updates train the critic only (the actor's and alpha's
     # learning rate is 0), so that a policy from run.init_policy meets a critic of its own
     # behaviour before it follows its gradient.
@@ -208,6 +212,8 @@ def train(cfg: DictConfig, out: Path, resume: bool) -> dict:
         apply_checkpoint(ckpt, ckpt_path, loss=loss, optimizer=updater.optimizer, rb=rb, specs=specs,
                          buffer_size=cfg.buffer.size, device=device)
         frames, updates, elapsed = ckpt["frames"], ckpt["updates"], float(ckpt["elapsed"])
+        if isinstance(updater, BSACUpdater):
+            updater._steps = updates  # the policy delay's phase (optim.actor_every)
         torch.set_rng_state(ckpt["torch_rng"])
         print(f"resumed {out} at {frames} frames, {updates} updates, buffer {len(rb)} rows")
     atomic_write_bytes(out / "config.yaml", to_yaml(cfg).encode())

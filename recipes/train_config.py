@@ -92,6 +92,9 @@ class OptimSection:
     target_entropy: Optional[float] = None  # the temperature's entropy target; None: "auto", -dim(A) (-3 on FreeFloating)
     n_step: int = 1  # n-step targets (objectives.nstep): rewards summed over up to n steps of an episode; 1: the paper's one-step target (BSAC, SACAS, Mapping, SAC)
     actor_polyak: float = 0.0  # > 0: evaluate and ship a Polyak average of the actor (rho per update: avg = rho avg + (1 - rho) actor); 0: the actor itself
+    crossq: bool = False  # CrossQ's critics (batch-normalised, no target network; objectives.BSACLoss(crossq=True)); BSACLoss's algorithms only
+    actor_every: int = 1  # the actor and the temperature step on every n-th update only (policy delay; CrossQ: 3); BSACLoss's algorithms only
+    adam_beta1: float = 0.9  # Adam's beta1 for every group (CrossQ: 0.5)
 
 
 @dataclass
@@ -238,6 +241,7 @@ def validate(cfg: DictConfig) -> DictConfig:
         "eval.episodes": cfg.eval.episodes, "eval.final_episodes": cfg.eval.final_episodes,
         "run.checkpoint_every": cfg.run.checkpoint_every, "run.threads": cfg.run.threads,
         "logger.train_every": cfg.logger.train_every, "optim.n_step": cfg.optim.n_step,
+        "optim.actor_every": cfg.optim.actor_every,
     }
     for name, v in positive.items():
         if v < 1:
@@ -274,6 +278,17 @@ def validate(cfg: DictConfig) -> DictConfig:
     if cfg.optim.n_step > 1 and cfg.algorithm not in BSAC_LOSS_ALGORITHMS:
         raise ValueError(f"optim.n_step={cfg.optim.n_step} applies to the algorithms of BSACLoss only; allowed "
                          f"algorithms: {list(BSAC_LOSS_ALGORITHMS)} (algorithm={cfg.algorithm} takes optim.n_step=1)")
+    if not (math.isfinite(cfg.optim.adam_beta1) and 0 <= cfg.optim.adam_beta1 < 1):
+        raise ValueError(f"optim.adam_beta1 must be in [0, 1) (Adam's first-moment decay; 0.9 by default, CrossQ 0.5), "
+                         f"got {cfg.optim.adam_beta1}")
+    for name, off in (("crossq", False), ("actor_every", 1)):
+        v = getattr(cfg.optim, name)
+        if v != off and cfg.algorithm not in BSAC_LOSS_ALGORITHMS:
+            raise ValueError(f"optim.{name}={v} applies to the algorithms of BSACLoss only; allowed algorithms: "
+                             f"{list(BSAC_LOSS_ALGORITHMS)} (algorithm={cfg.algorithm} takes optim.{name}={off})")
+    if cfg.optim.crossq and cfg.network.layer_norm:
+        raise ValueError("optim.crossq=true normalises the critics over the batch; network.layer_norm=true is the "
+                         "alternative: set one of them")
     check_env_section(cfg)
     if cfg.env.obstacle_layout not in OBSTACLE_LAYOUTS:
         _bad("env.obstacle_layout", cfg.env.obstacle_layout, str(list(OBSTACLE_LAYOUTS)))

@@ -215,6 +215,17 @@ class EnsembleQNet(nn.Module):
     parameters, before the activation), which keeps critics stable at higher
     learning rates; the parameters stay the same.
 
+    ``batch_norm=True`` (CrossQ's critics, Bhatt et al., ICLR 2024) normalises the
+    input and every hidden layer of each member over the batch (no affine
+    parameters, hidden layers before the activation). With batch statistics (``batch_stats=True``
+    in :meth:`functional`, or a module in training mode called directly) the
+    running mean and variance (buffers ``bn_mean{k}``, ``bn_var{k}``, shape
+    ``(num_nets, 1, d)``) move towards the batch's by ``bn_momentum``; otherwise
+    the running statistics normalise. This is CrossQ's batch renormalisation in
+    its warm-up phase (r = 1, d = 0), which at CrossQ's 100k warm-up updates
+    covers every training of this library's budgets; the correction factors are
+    not implemented.
+
     ``forward(obs, action)`` takes ``(*B, obs_dim)`` and ``(*B, act_dim)``
     (shared by all members) and returns ``(num_nets, *B, 1)``.
 
@@ -239,11 +250,24 @@ class EnsembleQNet(nn.Module):
         *,
         activation: str = "relu",
         layer_norm: bool = False,
+        batch_norm: bool = False,
+        bn_momentum: float = 0.01,
+        bn_eps: float = 1e-3,
     ) -> None:
         super().__init__()
         if not isinstance(layer_norm, bool):
             raise ValueError(f"layer_norm={layer_norm!r} must be True or False")
+        if not isinstance(batch_norm, bool):
+            raise ValueError(f"batch_norm={batch_norm!r} must be True or False")
+        if layer_norm and batch_norm:
+            raise ValueError("layer_norm=True and batch_norm=True are alternatives; choose one")
+        if isinstance(bn_momentum, bool) or not isinstance(bn_momentum, (int, float)) or not 0.0 < bn_momentum <= 1.0:
+            raise ValueError(f"bn_momentum must be a float in (0, 1], got {bn_momentum!r}")
+        if isinstance(bn_eps, bool) or not isinstance(bn_eps, (int, float)) or not bn_eps > 0.0:
+            raise ValueError(f"bn_eps must be a float > 0, got {bn_eps!r}")
         self.layer_norm = layer_norm
+        self.batch_norm = batch_norm
+        self.bn_momentum, self.bn_eps = float(bn_momentum), float(bn_eps)
         self.obs_dim = check_int("obs_dim", low=1, value=obs_dim)
         self.act_dim = check_int("act_dim", low=1, value=act_dim)
         self.num_nets = check_int("num_nets", low=1, value=num_nets)
@@ -259,12 +283,17 @@ class EnsembleQNet(nn.Module):
             b = torch.empty(num_nets, 1, d_out).uniform_(-bound, bound)
             self.register_parameter(f"weight{k}", nn.Parameter(w))
             self.register_parameter(f"bias{k}", nn.Parameter(b))
+        if batch_norm:  # statistics of the input (0) and of each hidden layer's pre-activation (1, 2, ...)
+            for k, d in enumerate(dims[:-1]):
+                self.register_buffer(f"bn_mean{k}", torch.zeros(num_nets, 1, d))
+                self.register_buffer(f"bn_var{k}", torch.ones(num_nets, 1, d))
 
     def extra_repr(self) -> str:
         return (
             f"obs_dim={self.obs_dim}, act_dim={self.act_dim}, hidden={self.hidden}, "
             f"num_nets={self.num_nets}, activation={self.activation!r}"
             + (", layer_norm=True" if self.layer_norm else "")
+            + (f", batch_norm=True, bn_momentum={self.bn_momentum}" if self.batch_norm else "")
         )
 
     def param_list(self) -> list[torch.Tensor]:
@@ -281,17 +310,41 @@ class EnsembleQNet(nn.Module):
             return torch.tanh_(h)
         return nn.functional.elu(h, inplace=True)
 
-    def functional(self, params: Sequence[torch.Tensor], obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        """Evaluate the ensemble with ``params`` (as laid out by :meth:`param_list`)."""
+    def _batch_norm(self, k: int, h: torch.Tensor, batch_stats: bool) -> torch.Tensor:
+        """``h`` normalised per member with statistics ``k`` (0: the input, k: hidden layer k's
+        pre-activation), the batch's or the running ones."""
+        mean, var = getattr(self, f"bn_mean{k}"), getattr(self, f"bn_var{k}")
+        if batch_stats:
+            var_b, mean_b = torch.var_mean(h, dim=1, keepdim=True, correction=0)
+            with torch.no_grad():
+                mean.lerp_(mean_b.detach(), self.bn_momentum)
+                var.lerp_(var_b.detach(), self.bn_momentum)
+            mean, var = mean_b, var_b
+        return (h - mean) * torch.rsqrt(var + self.bn_eps)
+
+    def functional(self, params: Sequence[torch.Tensor], obs: torch.Tensor, action: torch.Tensor,
+                   *, batch_stats: bool | None = None) -> torch.Tensor:
+        """Evaluate the ensemble with ``params`` (as laid out by :meth:`param_list`).
+
+        ``batch_stats`` (critics with ``batch_norm`` only): True normalises with the
+        batch's statistics and moves the running ones, False with the running ones;
+        None follows the module's training mode."""
         batch = obs.shape[:-1]
         h = torch.cat([obs, action], -1).reshape(1, -1, self.obs_dim + self.act_dim)
         # The input is shared by all members: expand is a view, baddbmm reads it N times.
         h = h.expand(self.num_nets, -1, -1)
+        bn = self.batch_norm
+        if bn:
+            batch_stats = self.training if batch_stats is None else batch_stats
         last = self.num_layers - 1
+        if bn:
+            h = self._batch_norm(0, h, batch_stats)
         for k in range(self.num_layers):
             h = torch.baddbmm(params[2 * k + 1], h, params[2 * k])
             if k < last:
-                if self.layer_norm:
+                if bn:
+                    h = self._batch_norm(k + 1, h, batch_stats)
+                elif self.layer_norm:
                     h = nn.functional.layer_norm(h, h.shape[-1:])
                 # In place is safe: baddbmm's backward does not need its output.
                 h = self._act(h)
@@ -337,19 +390,21 @@ def make_critic(
     *,
     activation: str = "relu",
     layer_norm: bool = False,
+    batch_norm: bool = False,
 ) -> EnsembleQNet:
     """The twin critics Q_i(c, a), i < num_nets, as one :class:`EnsembleQNet`.
 
     ``in_dim`` is the size of the critic input: the belief (37 on FreeFloating)
     for BSAC, the augmented state for SACAS, the observation for Mapping and
-    delay-free SAC. ``layer_norm``: see :class:`EnsembleQNet`.
+    delay-free SAC. ``layer_norm``, ``batch_norm``: see :class:`EnsembleQNet`.
 
     Example:
         >>> critic = make_critic(37, 3)
         >>> critic(torch.zeros(8, 37), torch.zeros(8, 3)).shape
         torch.Size([2, 8, 1])
     """
-    return EnsembleQNet(in_dim, act_dim, hidden=hidden, num_nets=num_nets, activation=activation, layer_norm=layer_norm)
+    return EnsembleQNet(in_dim, act_dim, hidden=hidden, num_nets=num_nets, activation=activation,
+                        layer_norm=layer_norm, batch_norm=batch_norm)
 
 
 class ListEnsemble(nn.Module):

@@ -205,6 +205,15 @@ class BSACLoss(LossModule):
         gamma (float): discount in [0, 1]. Default 0.99 (paper).
         loss_function (str): ``"l2"``: 0.5 * (Q - y)^2 as in Eq. 24 (note that
             torchrl's "l2" has no 0.5); ``"smooth_l1"``: Huber. Default "l2".
+        crossq (bool): CrossQ's critic update (Bhatt et al., ICLR 2024) instead of a
+            target critic: the critic needs ``batch_norm=True``
+            (:func:`~torchrl_teleop.modules.make_critic`); Q_i(b, a) and Q_i(b', a')
+            are one forward pass of the online critic on the concatenated batch
+            (normalised with the joint batch's statistics), y bootstraps on the
+            detached second half, and the actor term reads the critic with its
+            running statistics. The target copy is kept but neither read nor
+            updated (:class:`~torchrl_teleop.objectives.BSACUpdater` skips its soft
+            update). Default False (Eq. 24 with a target critic).
 
     Keys (``set_keys``; see :class:`_AcceptedKeys` and docs/keys.md) follow
     torchrl's convention: the keys of the transition's outcome (robot step t),
@@ -338,6 +347,7 @@ class BSACLoss(LossModule):
         target_entropy: str | float = "auto",
         gamma: float = 0.99,
         loss_function: str = "l2",
+        crossq: bool = False,
     ) -> None:
         self._in_keys = None
         super().__init__()
@@ -354,6 +364,16 @@ class BSACLoss(LossModule):
         if loss_function not in _LOSS_FUNCTIONS:
             raise ValueError(f"loss_function must be one of {_LOSS_FUNCTIONS}, got {loss_function!r}")
         self.loss_function = loss_function
+        if not isinstance(crossq, bool):
+            raise ValueError(f"crossq must be True or False, got {crossq!r}")
+        critic = qvalue_network.module if isinstance(qvalue_network, TensorDictModule) else qvalue_network
+        if crossq and not getattr(critic, "batch_norm", False):
+            raise ValueError("crossq=True needs a critic with batch normalisation: "
+                             "make_critic(..., batch_norm=True) (an EnsembleQNet with batch_norm=True)")
+        if getattr(critic, "batch_norm", False) and not crossq:
+            raise ValueError("a critic with batch_norm=True is trained with crossq=True (the batch statistics "
+                             "need the joint batch of (b, a) and (b', a')); pass crossq=True")
+        self.crossq = crossq
         self.num_qvalue_nets = num_qvalue_nets
         self.fixed_alpha = fixed_alpha
 
@@ -644,7 +664,7 @@ class BSACLoss(LossModule):
         )
 
     def loss_terms(self, x, next_x, belief, next_belief, action, reward, terminated, valid, discount=None, noise=None,
-                   td_error=None):
+                   td_error=None, actor=True):
         """The loss terms on plain tensors (the hot path of forward and of BSACUpdater.update).
 
         ``noise``: optional standard-normal draws of shape (2, N, A): [0] for the
@@ -652,7 +672,8 @@ class BSACLoss(LossModule):
         tests); drawn here if None. ``discount``: per-row (N,) discounts of the
         bootstrap (n-step targets), None for ``gamma``. ``td_error``: a list that receives the
         detached per-row ``max_i |Q_i - y|`` (forward asks for it; the update
-        path does not, and runs the same ops as without it).
+        path does not, and runs the same ops as without it). ``actor=False``: the critic
+        term only (a critic-only step of a policy delay); the other four are then None.
 
         Returns (loss_actor, loss_qvalue, loss_alpha, alpha, entropy), scalars.
         """
@@ -680,7 +701,17 @@ class BSACLoss(LossModule):
         # Target (Eq. 24): next action from the policy on the next actor input.
         with torch.no_grad():
             next_action, next_log_prob = self._sample(next_x, noise_next)
-            next_q = qnet.functional(target, next_belief, next_action).amin(0)
+            if self.crossq:
+                q = None  # both halves come from one pass of the online critic, below
+            else:
+                next_q = qnet.functional(target, next_belief, next_action).amin(0)
+        if self.crossq:
+            # CrossQ: (b, a) and (b', a') in one batch, normalised with its statistics.
+            n = belief.shape[0]
+            both = qnet.functional(online, torch.cat([belief, next_belief]), torch.cat([action, next_action]),
+                                   batch_stats=True).squeeze(-1)
+            q, next_q = both[:, :n], both[:, n:].detach().amin(0).unsqueeze(-1)
+        with torch.no_grad():
             next_v = next_q.squeeze(-1) - alpha * next_log_prob
             not_term = (~terminated).to(reward.dtype).squeeze(-1)
             if discount is None:
@@ -688,7 +719,8 @@ class BSACLoss(LossModule):
             else:
                 y = torch.addcmul(reward.squeeze(-1), not_term * discount.to(reward.dtype), next_v)
 
-        q = qnet.functional(online, belief, action).squeeze(-1)  # (N_nets, B)
+        if q is None:
+            q = qnet.functional(online, belief, action).squeeze(-1)  # (N_nets, B)
         if td_error is not None:
             td_error.append((q.detach() - y).abs_().amax(0))
         if self.loss_function == "l2":
@@ -696,11 +728,17 @@ class BSACLoss(LossModule):
         else:
             per_row = F.smooth_l1_loss(q, y.expand_as(q), reduction="none").sum(0)
         loss_qvalue = mean_valid(per_row)
+        if not actor:
+            return None, loss_qvalue, None, None, None
 
         # Actor (Eq. 25) at the belief; the critic weights are detached so that
         # this term trains the actor only (and the backward skips weight grads).
         new_action, log_prob = self._sample(x, noise_now)
-        q_pi = qnet.functional([p.detach() for p in online], belief, new_action).amin(0).squeeze(-1)
+        if self.crossq:  # the critic's running statistics (CrossQ's actor step)
+            q_pi = qnet.functional([p.detach() for p in online], belief, new_action, batch_stats=False)
+        else:
+            q_pi = qnet.functional([p.detach() for p in online], belief, new_action)
+        q_pi = q_pi.amin(0).squeeze(-1)
         loss_actor = mean_valid(alpha * log_prob - q_pi)
 
         mean_log_prob = mean_valid(log_prob.detach())

@@ -49,7 +49,14 @@ class BSACUpdater:
             Default 3e-4.
         actor_lr, critic_lr, alpha_lr (float, optional): per-group overrides.
         tau (float): target critic soft-update rate in (0, 1]:
-            target <- (1 - tau) * target + tau * online. Default 0.005.
+            target <- (1 - tau) * target + tau * online. Default 0.005. A
+            ``crossq`` loss has no target to update (``tau`` is not used).
+        actor_every (int): the actor and the temperature step on every
+            ``actor_every``-th update only (CrossQ's and TD3's policy delay; the
+            first update is one of them); the critic steps on every update.
+            Default 1.
+        betas (tuple of two floats): Adam's (beta1, beta2) for every group.
+            Default (0.9, 0.999); CrossQ uses beta1 = 0.5.
         adam (str): ``"auto"`` (fused where torch supports it, else foreach),
             ``"fused"``, ``"foreach"`` or ``"for"``.
 
@@ -92,10 +99,21 @@ class BSACUpdater:
         alpha_lr: float | None = None,
         tau: float = 0.005,
         adam: str = "auto",
+        actor_every: int = 1,
+        betas: tuple[float, float] = (0.9, 0.999),
     ) -> None:
         if not isinstance(loss, BSACLoss):
             raise ValueError(f"loss must be a BSACLoss, got {type(loss).__name__}")
         _check_tau(tau)
+        if isinstance(actor_every, bool) or not isinstance(actor_every, int) or actor_every < 1:
+            raise ValueError(f"actor_every must be an int >= 1, got {actor_every!r}")
+        betas = tuple(betas) if isinstance(betas, (tuple, list)) else betas
+        if not (isinstance(betas, tuple) and len(betas) == 2
+                and all(isinstance(b, (int, float)) and not isinstance(b, bool) and 0.0 <= b < 1.0 for b in betas)):
+            raise ValueError(f"betas must be two floats in [0, 1), got {betas!r}")
+        self.actor_every = actor_every
+        self._steps = 0  # updates so far (a resumed training sets it to its count)
+        self._last_actor = None  # the last actor step's metrics, reported on critic-only steps
         if adam not in _ADAM_IMPLS:
             raise ValueError(f"adam must be one of {_ADAM_IMPLS}, got {adam!r}")
         lr = check_positive("lr", lr)
@@ -112,7 +130,7 @@ class BSACUpdater:
             adam = "fused" if self._fused_ok(params) else "foreach"
         kwargs = {"fused": True} if adam == "fused" else {"foreach": adam == "foreach"}
         self.adam_impl = adam
-        self.optimizer = torch.optim.Adam(groups, **kwargs)
+        self.optimizer = torch.optim.Adam(groups, betas=(float(betas[0]), float(betas[1])), **kwargs)
         self._params = params
         self._fast_adam = None  # built after the first step, see _adam_step
         # The updater owns the target update: silence torchrl's "no target
@@ -160,8 +178,12 @@ class BSACUpdater:
         for (lr, (beta1, beta2), weight_decay, eps), (params, grads, avgs, sqs, steps) in calls.items():
             grads.extend(p.grad for p in params)
             if any(g is None for g in grads):
-                opt.step()  # a parameter without gradient: let torch handle it
-                return
+                # Parameters without a gradient (the actor on a critic-only step) are
+                # skipped, state and step count included, as Optimizer.step skips them.
+                keep = [i for i, g in enumerate(grads) if g is not None]
+                if not keep:
+                    continue
+                params, grads, avgs, sqs, steps = ([xs[i] for i in keep] for xs in (params, grads, avgs, sqs, steps))
             torch._foreach_add_(steps, 1)
             torch._fused_adam_(
                 params, grads, avgs, sqs, [], steps,
@@ -206,16 +228,27 @@ class BSACUpdater:
             step changes it) and ``entropy`` (-mean log pi over valid rows).
         """
         loss = self.loss
-        loss_actor, loss_qvalue, loss_alpha, alpha, entropy = loss.loss_terms(*loss.read_inputs(tensordict), noise=noise)
+        # (A resumed updater whose count is off the actor's phase steps the actor first.)
+        actor_step = self._steps % self.actor_every == 0 or self._last_actor is None
+        self._steps += 1
+        loss_actor, loss_qvalue, loss_alpha, alpha, entropy = loss.loss_terms(
+            *loss.read_inputs(tensordict), noise=noise, actor=actor_step)
         for p in self._params:  # zero_grad(set_to_none=True), without its bookkeeping
             p.grad = None
-        if loss_alpha.requires_grad:
+        if not actor_step:
+            total = loss_qvalue
+        elif loss_alpha.requires_grad:
             total = loss_actor + loss_qvalue + loss_alpha
         else:
             total = loss_actor + loss_qvalue
         total.backward()
         self._adam_step()
-        self.soft_update()
+        if not loss.crossq:
+            self.soft_update()
+        if not actor_step:  # the actor's terms as of its last step
+            loss_actor, loss_alpha, alpha, entropy = self._last_actor
+        elif self.actor_every > 1:
+            self._last_actor = (loss_actor.detach(), loss_alpha.detach(), alpha, entropy)
         return {
             "loss_actor": loss_actor.detach(),
             "loss_qvalue": loss_qvalue.detach(),
