@@ -699,11 +699,10 @@ class BSACLoss(LossModule):
             return v.mean() if weights is None else torch.dot(v, weights)
 
         # Target (Eq. 24): next action from the policy on the next actor input.
+        q = None  # crossq: both halves come from one pass of the online critic, below
         with torch.no_grad():
             next_action, next_log_prob = self._sample(next_x, noise_next)
-            if self.crossq:
-                q = None  # both halves come from one pass of the online critic, below
-            else:
+            if not self.crossq:
                 next_q = qnet.functional(target, next_belief, next_action).amin(0)
         if self.crossq:
             # CrossQ: (b, a) and (b', a') in one batch, normalised with its statistics.

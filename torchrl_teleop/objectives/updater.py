@@ -228,8 +228,7 @@ class BSACUpdater:
             step changes it) and ``entropy`` (-mean log pi over valid rows).
         """
         loss = self.loss
-        # (A resumed updater whose count is off the actor's phase steps the actor first.)
-        actor_step = self._steps % self.actor_every == 0 or self._last_actor is None
+        actor_step = self._steps % self.actor_every == 0
         self._steps += 1
         loss_actor, loss_qvalue, loss_alpha, alpha, entropy = loss.loss_terms(
             *loss.read_inputs(tensordict), noise=noise, actor=actor_step)
@@ -245,7 +244,10 @@ class BSACUpdater:
         self._adam_step()
         if not loss.crossq:
             self.soft_update()
-        if not actor_step:  # the actor's terms as of its last step
+        if not actor_step:  # the actor's terms as of its last step (NaN before this updater's first)
+            if self._last_actor is None:
+                nan = torch.full((), float("nan"), device=loss_qvalue.device)
+                self._last_actor = (nan, nan, loss.alpha, nan)
             loss_actor, loss_alpha, alpha, entropy = self._last_actor
         elif self.actor_every > 1:
             self._last_actor = (loss_actor.detach(), loss_alpha.detach(), alpha, entropy)
