@@ -50,10 +50,13 @@ def _spec(device):
 
 
 # --------------------------------------------------------------- contenders
-def make_bsac(batch, device, hidden, adam="auto"):
+def make_bsac(batch, device, hidden, adam="auto", crossq=False):
     spec = _spec(device)
-    loss = BSACLoss(make_actor("augmented", X, spec, hidden), make_critic(OBS, ACT, hidden)).to(device)
-    updater = BSACUpdater(loss, lr=3e-4, tau=0.005, adam=adam)
+    loss = BSACLoss(make_actor("augmented", X, spec, hidden), make_critic(OBS, ACT, hidden, batch_norm=crossq),
+                    crossq=crossq).to(device)
+    # crossq: the recipe's optim.crossq=true optim.actor_every=3 optim.adam_beta1=0.5 update
+    extra = {"actor_every": 3, "betas": (0.5, 0.999)} if crossq else {}
+    updater = BSACUpdater(loss, lr=3e-4, tau=0.005, adam=adam, **extra)
     td = TensorDict(
         {
             "belief": torch.randn(batch, OBS),
@@ -204,7 +207,12 @@ def make_eager_sac(batch, device, hidden):
     return step
 
 
-CONTENDERS = {"bsac": make_bsac, "torchrl_sac": make_torchrl_sac, "eager_sac": make_eager_sac}
+def make_bsac_crossq(batch, device, hidden):
+    return make_bsac(batch, device, hidden, crossq=True)
+
+
+CONTENDERS = {"bsac": make_bsac, "torchrl_sac": make_torchrl_sac, "eager_sac": make_eager_sac,
+              "bsac_crossq": make_bsac_crossq}
 
 
 def _sync(device):
@@ -293,7 +301,8 @@ def main(argv=None):
         "--contenders",
         nargs="+",
         default=["bsac", "torchrl_sac", "eager_sac"],
-        help="bsac, torchrl_sac, eager_sac, or bsac:<adam impl> (fused, foreach, for)",
+        help="bsac, torchrl_sac, eager_sac, bsac_crossq (CrossQ's update: batch-normalised critics, no target, "
+             "the actor every 3rd update), or bsac:<adam impl> (fused, foreach, for)",
     )
     p.add_argument("--compile", action="store_true", help="experimental: torch.compile BSAC's loss math")
     args = p.parse_args(argv)

@@ -220,8 +220,9 @@ class EnsembleQNet(nn.Module):
     parameters, hidden layers before the activation). With batch statistics (``batch_stats=True``
     in :meth:`functional`, or a module in training mode called directly) the
     running mean and variance (buffers ``bn_mean{k}``, ``bn_var{k}``, shape
-    ``(num_nets, 1, d)``) move towards the batch's by ``bn_momentum``; otherwise
-    the running statistics normalise. This is CrossQ's batch renormalisation in
+    ``(num_nets, 1, d)``) move towards the batch's by ``bn_momentum`` (torch's
+    batch-norm conventions: the biased variance normalises, the unbiased one
+    moves the running variance); otherwise the running statistics normalise. This is CrossQ's batch renormalisation in
     its warm-up phase (r = 1, d = 0), which at CrossQ's 100k warm-up updates
     covers every training of this library's budgets; the correction factors are
     not implemented.
@@ -311,16 +312,19 @@ class EnsembleQNet(nn.Module):
         return nn.functional.elu(h, inplace=True)
 
     def _batch_norm(self, k: int, h: torch.Tensor, batch_stats: bool) -> torch.Tensor:
-        """``h`` normalised per member with statistics ``k`` (0: the input, k: hidden layer k's
-        pre-activation), the batch's or the running ones."""
+        """``h`` (num_nets, B, d) normalised per member with statistics ``k`` (0: the input,
+        k: hidden layer k's pre-activation), the batch's or the running ones.
+
+        torch's native batch norm, one kernel each way per member, several times faster on a
+        CPU than the same arithmetic in separate ops. Its conventions: the batch's biased
+        variance normalises, the unbiased one moves the running variance."""
         mean, var = getattr(self, f"bn_mean{k}"), getattr(self, f"bn_var{k}")
-        if batch_stats:
-            var_b, mean_b = torch.var_mean(h, dim=1, keepdim=True, correction=0)
-            with torch.no_grad():
-                mean.lerp_(mean_b.detach(), self.bn_momentum)
-                var.lerp_(var_b.detach(), self.bn_momentum)
-            mean, var = mean_b, var_b
-        return (h - mean) * torch.rsqrt(var + self.bn_eps)
+        # Member by member: h[m] is a contiguous (B, d) block, so no transposed copies.
+        return torch.stack([
+            nn.functional.batch_norm(h[m], mean[m, 0], var[m, 0], training=batch_stats,
+                                     momentum=self.bn_momentum, eps=self.bn_eps)
+            for m in range(h.shape[0])
+        ])
 
     def functional(self, params: Sequence[torch.Tensor], obs: torch.Tensor, action: torch.Tensor,
                    *, batch_stats: bool | None = None) -> torch.Tensor:

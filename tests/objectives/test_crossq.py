@@ -40,9 +40,9 @@ def test_batch_norm_critic_statistics():
     obs, act = torch.randn(64, 5) * 4 + 2, torch.rand(64, 3)
     x = torch.cat([obs, act], -1)
     out = q.functional(q.param_list(), obs, act, batch_stats=True)
-    # the running statistics moved by the momentum towards the batch's (biased variance)
+    # the running statistics moved by the momentum towards the batch's (unbiased variance, as torch)
     torch.testing.assert_close(q.bn_mean0[0, 0], 0.01 * x.mean(0))
-    torch.testing.assert_close(q.bn_var0[0, 0], 0.99 + 0.01 * x.var(0, correction=0))
+    torch.testing.assert_close(q.bn_var0[0, 0], 0.99 + 0.01 * x.var(0, correction=1))
     # reference: normalise the input with the batch's statistics, then Linear -> norm -> ReLU per layer
     w = q.param_list()
     for m in range(2):
