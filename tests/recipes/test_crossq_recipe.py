@@ -56,3 +56,17 @@ def test_the_defaults_keep_the_target_critic():
 
     cfg = compose_config([])
     assert (cfg.optim.crossq, cfg.optim.actor_every, cfg.optim.adam_beta1) == (False, 1, 0.9)
+
+
+def test_the_crossq_preset_is_the_benchmarks_variant(monkeypatch):
+    """+preset=crossq trains what docs/benchmarks.md measured as "crossq"."""
+    from _recipes import ROOT
+    from train_config import compose_config, validate
+
+    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
+    from training_efficiency import VARIANTS
+
+    preset = validate(compose_config(["+preset=crossq"]))
+    variant = validate(compose_config(VARIANTS["crossq"]))
+    assert preset == variant
+    assert preset.optim.crossq and preset.collector.total_frames == 40000
