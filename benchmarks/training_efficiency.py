@@ -60,6 +60,9 @@ VARIANTS = {
     # crossq, evaluating and shipping a Polyak average of the actor (rho 0.999 per update)
     "crossq_p": ["collector.total_frames=40000", "optim.crossq=true", "optim.actor_every=3", "optim.adam_beta1=0.5",
                  "optim.lr=0.001", "optim.actor_polyak=0.999"],
+    # crossq with the actor's learning rate at 3e-4 (the critic's stays 1e-3)
+    "crossq_alr": ["collector.total_frames=40000", "optim.crossq=true", "optim.actor_every=3", "optim.adam_beta1=0.5",
+                   "optim.lr=0.001", "optim.actor_lr=0.0003"],
     # CrossQ's critics with fast's 3-step targets and entropy target -6
     "crossq_n3": ["collector.total_frames=40000", "optim.crossq=true", "optim.actor_every=3", "optim.adam_beta1=0.5",
                   "optim.lr=0.001", "optim.n_step=3", "optim.target_entropy=-6"],
