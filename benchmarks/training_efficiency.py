@@ -19,7 +19,9 @@ the recipe's final-evaluation seed, never used in training). Per run the table g
   no-relapse rule asks for >= 0.90).
 
 The summary gives per variant the worst seed's steps@0.95, the mean wall@0.95, and
-cells per machine-hour (``3600 / mean wall@0.95``, one core per run). Runs resume and
+cells per machine-hour (``3600 / mean wall@0.95``, one core per run), and, for the runs that
+``today`` trained too (same scenario and seed), the ratio of each variant's wall clock to
+today's, to the first 0.95 and for the whole run (the A/B). Runs resume and
 finished runs are skipped, so the benchmark can be stopped and started again. The CPU
 model, the threads and the load average are printed with the table and stored in
 ``<out>/efficiency.json``; ``<out>/efficiency.md`` holds the table.
@@ -199,6 +201,22 @@ def main(argv=None) -> dict:
         result["summary"][v] = summ
         lines.append(f"| {v} | {len(hit)}/{len(rs)} (of {summ['of']}) | {summ['worst_steps'] or '-'} | {_fmt(mean_wall, 60)} | "
                      f"{_fmt(summ['cells_per_machine_hour'], digits=1)} | {'holds' if relapse_ok else 'broken'} |")
+    # the A/B against today's recipe: per (scenario, seed) trained by both, the ratio of the
+    # wall clock to the first held-out 0.95 and of the whole run's wall clock
+    if "today" in runs and any(v != "today" for v in runs):
+        lines += ["", "| variant | paired runs (with today) | wall@0.95 / today's (mean, max) | "
+                  "run wall / today's (mean, max) |", "| --- | --- | --- | --- |"]
+        for v, by_s in runs.items():
+            if v == "today":
+                continue
+            pairs = [(r, runs["today"][s][k]) for s, by_k in by_s.items() for k, r in by_k.items() if k in runs["today"][s]]
+            hit = [a["wall_at_target"] / b["wall_at_target"] for a, b in pairs
+                   if a["wall_at_target"] is not None and b["wall_at_target"] is not None]
+            tot = [a["wall_total"] / b["wall_total"] for a, b in pairs]
+            result["summary"][v]["vs_today"] = {"pairs": len(pairs), "wall_at_target_ratio": hit, "run_wall_ratio": tot}
+            lines.append(f"| {v} | {len(pairs)} | "
+                         + (f"{statistics.mean(hit):.2f}, {max(hit):.2f}" if hit else "-") + " | "
+                         + (f"{statistics.mean(tot):.2f}, {max(tot):.2f}" if tot else "-") + " |")
     from torchrl_teleop.files import atomic_write_bytes, atomic_write_json
 
     atomic_write_json(result, args.out / "efficiency.json")
