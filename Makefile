@@ -6,6 +6,9 @@ VENV := .venv
 BIN := $(VENV)/bin
 TORCH ?= torch==2.13.0
 ARGS ?=
+# the learner `make run` trains (recipes/preset/<PRESET>.yaml): crossq (CrossQ critics and a
+# Polyak-averaged actor, 40k env steps), paper (the recipe's defaults, 100k) or smoke
+PRESET ?= crossq
 
 $(BIN)/.installed: pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -18,7 +21,7 @@ $(BIN)/.installed: pyproject.toml
 install: $(BIN)/.installed
 
 run: $(BIN)/.installed
-	MUJOCO_GL=egl $(BIN)/python recipes/bsac_freefloating.py $(ARGS)
+	MUJOCO_GL=egl $(BIN)/python recipes/bsac_freefloating.py +preset=$(PRESET) $(ARGS)
 
 test: $(BIN)/.installed
 	MUJOCO_GL=egl $(BIN)/python -m pytest -q -n 2 --dist worksteal tests

@@ -11,10 +11,10 @@ defaults:
   # under runs/hydra/ and no <script>.log in the working directory; logs go to stdout.
   - override hydra/job_logging: stdout
 
-# The learner is the paper's one-step SAC (the schema's defaults). The faster options measured
-# in docs/benchmarks.md#training-efficiency train with
-# `optim.n_step=3 network.layer_norm=true optim.lr=0.001 optim.target_entropy=-6`; they are not
-# the default: they reach a held-out 0.95 by 30-40k env steps in 5 of 6 runs of c-6 / c-8, not all.
+# The learner is the paper's one-step SAC (the schema's defaults), the configuration of every
+# committed grid. `make run` trains `+preset=crossq` (recipes/preset/crossq.yaml: CrossQ critics
+# and a Polyak-averaged actor, 40k env steps), measured in docs/benchmarks.md#training-efficiency
+# to reach a held-out 0.95 in about half the env steps and wall clock of these defaults.
 
 hydra:
   output_subdir: null

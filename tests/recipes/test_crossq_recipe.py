@@ -59,7 +59,8 @@ def test_the_defaults_keep_the_target_critic():
 
 
 def test_the_crossq_preset_is_the_benchmarks_variant(monkeypatch):
-    """+preset=crossq trains what docs/benchmarks.md measured as "crossq"."""
+    """+preset=crossq trains what docs/benchmarks.md measured as "crossq_p" (CrossQ with the
+    Polyak-averaged actor), and +preset=paper the recipe's defaults."""
     from _recipes import ROOT
     from train_config import compose_config, validate
 
@@ -67,6 +68,7 @@ def test_the_crossq_preset_is_the_benchmarks_variant(monkeypatch):
     from training_efficiency import VARIANTS
 
     preset = validate(compose_config(["+preset=crossq"]))
-    variant = validate(compose_config(VARIANTS["crossq"]))
+    variant = validate(compose_config(VARIANTS["crossq_p"]))
     assert preset == variant
-    assert preset.optim.crossq and preset.collector.total_frames == 40000
+    assert preset.optim.crossq and preset.optim.actor_polyak == 0.999 and preset.collector.total_frames == 40000
+    assert validate(compose_config(["+preset=paper"])) == validate(compose_config([]))
