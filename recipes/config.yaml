@@ -14,7 +14,7 @@ defaults:
 # The learner is the paper's one-step SAC (the schema's defaults), the configuration of every
 # committed grid. `make run` trains `+preset=crossq` (recipes/preset/crossq.yaml: CrossQ critics
 # and a Polyak-averaged actor, 40k env steps), measured in docs/benchmarks.md#training-efficiency
-# to reach a held-out 0.95 in about half the env steps and wall clock of these defaults.
+# to reach a held-out 0.95 in under half the env steps and wall clock of these defaults.
 
 hydra:
   output_subdir: null
