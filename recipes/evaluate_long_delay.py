@@ -6,7 +6,8 @@ initial states, nominal and under the faults that break a nominal-model predicto
     python recipes/evaluate_long_delay.py evaluate --out results/long_delay
     # only some of them, e.g. the first look
     python recipes/evaluate_long_delay.py evaluate --scenarios c-32,c-64 --cases nominal,joint2_T15 --contenders predictive,bsac
-    # the table (long_delay.md) and the figure (long_delay.png) from every evaluation*.csv
+    # the table (long_delay.md) and the figure (long_delay.png) from every evaluation*.csv, and the
+    # learning curves of the grid's cells (long_delay_curves.png; steps to 0.9 / 0.95 in long_delay.md)
     python recipes/evaluate_long_delay.py report --out results/long_delay
 
 Scenarios (``recipes/grid/long_delay.yaml``): ``c-16``, ``c-32``, ``c-64`` (d_o = d_a = d/2)
@@ -313,6 +314,84 @@ def to_png(rows: list[dict]) -> bytes:
     return figure_png(fig)
 
 
+# ---------------------------------------------------------------- learning curves
+def learning_curves(root: Path) -> dict[tuple[str, str], list[tuple[int, list[tuple[int, float]]]]]:
+    """(scenario, algorithm) -> [(seed, [(env steps, periodic eval success), ...]), ...] from the
+    ``metrics.csv`` of every finished cell (``eval.json`` present) under ``root``."""
+    out: dict = {}
+    for scen in SCENARIOS:
+        for cell in sorted((root / scen).glob("*-s*")):
+            alg, _, seed = cell.name.rpartition("-s")
+            if not (seed.isdigit() and (cell / "eval.json").is_file() and (cell / "metrics.csv").is_file()):
+                continue
+            curve = [(int(r["frames"]), float(r["eval_success"]))
+                     for r in csv.DictReader(open(cell / "metrics.csv", newline="")) if r.get("eval_success", "") != ""]
+            if curve:
+                out.setdefault((scen, alg), []).append((int(seed), curve))
+    return out
+
+
+def steps_to(curve: list[tuple[int, float]], threshold: float) -> Optional[int]:
+    """The env steps of the first periodic evaluation at or above ``threshold`` (None: never)."""
+    return next((f for f, s in curve if s >= threshold), None)
+
+
+def curves_markdown(curves: dict) -> str:
+    if not curves:
+        return ""
+    algs = _order([{"a": a} for _, a in curves], "a", ["bsac", "sacas", "adsac", "vdpo"])
+    L = ["## Sample efficiency (periodic evaluation during training)", "",
+         "From each finished cell's `metrics.csv`: the deterministic evaluation every 10k env steps "
+         "(20 episodes, the training's evaluation seed, not the held-out one). Cell: env steps (k) of the "
+         "first evaluation at or above 0.9 / 0.95, per seed (`-`: never); then the last evaluation's success.",
+         "", "| scenario | algorithm | seeds | 0.9 at (k) | 0.95 at (k) | last |", "| --- | --- | ---: | --- | --- | --- |"]
+    k = lambda v: "-" if v is None else f"{v // 1000}"
+    for scen in SCENARIOS:
+        for alg in algs:
+            runs = sorted(curves.get((scen, alg), []))
+            if not runs:
+                continue
+            L.append(f"| {scen} | {alg} | {', '.join(str(s) for s, _ in runs)} | "
+                     + " / ".join(k(steps_to(c, 0.9)) for _, c in runs) + " | "
+                     + " / ".join(k(steps_to(c, 0.95)) for _, c in runs) + " | "
+                     + " / ".join(f"{c[-1][1]:.2f}" for _, c in runs) + " |")
+    L.append("")
+    return "\n".join(L)
+
+
+def curves_png(curves: dict) -> bytes:
+    """One panel per scenario: periodic eval success against env steps, one line per algorithm
+    (mean over seeds at the steps every seed has, band: min-max)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    scens = [s for s in SCENARIOS if any(k[0] == s for k in curves)]
+    algs = _order([{"a": a} for _, a in curves], "a", ["bsac", "sacas", "adsac", "vdpo"])
+    fig, axes = plt.subplots(1, len(scens), figsize=(3.8 * len(scens), 3.2), squeeze=False, sharey=True)
+    for ax, scen in zip(axes.flat, scens):
+        for i, alg in enumerate(algs):
+            runs = curves.get((scen, alg))
+            if not runs:
+                continue
+            steps = sorted(set.intersection(*[{f for f, _ in c} for _, c in runs]))
+            vals = [[dict(c)[f] for _, c in runs] for f in steps]
+            xs = [f / 1000 for f in steps]
+            ax.plot(xs, [sum(v) / len(v) for v in vals], color=f"C{i}", label=f"{alg} ({len(runs)})", lw=1.3)
+            if len(runs) > 1:
+                ax.fill_between(xs, [min(v) for v in vals], [max(v) for v in vals], color=f"C{i}", alpha=0.15)
+        ax.set_title(scen, fontsize=9)
+        ax.set_xlabel("env steps (k)", fontsize=8)
+        ax.set_ylim(-0.03, 1.03)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=6, loc="lower right")
+    axes[0, 0].set_ylabel("periodic eval success (20 episodes)", fontsize=8)
+    fig.suptitle("Long-delay grid: learning curves (mean over seeds, band min-max; seeds in brackets)", fontsize=9)
+    fig.tight_layout()
+    return figure_png(fig)
+
+
 def report(args) -> None:
     out = Path(args.out)
     rows = all_rows(out)
@@ -321,9 +400,13 @@ def report(args) -> None:
     metas = [json.loads(p.read_text()) for p in sorted(out.glob("evaluation*.json"))]
     meta = {"command": " ; ".join(m["command"] for m in metas), "commit": ", ".join(dict.fromkeys(m["commit"] for m in metas)),
             "date": max((m.get("date", "") for m in metas), default=""), "gains": metas[0]["gains"] if metas else ""}
-    atomic_write_bytes(out / "long_delay.md", to_markdown(rows, meta).encode())
+    curves = learning_curves(Path(args.policies) if args.policies else out)
+    atomic_write_bytes(out / "long_delay.md", (to_markdown(rows, meta) + curves_markdown(curves)).encode())
     atomic_write_bytes(out / "long_delay.png", to_png(rows))
     print(f"wrote {out / 'long_delay.md'} and {out / 'long_delay.png'} from {len(rows)} rows")
+    if curves:
+        atomic_write_bytes(out / "long_delay_curves.png", curves_png(curves))
+        print(f"wrote {out / 'long_delay_curves.png'} from {sum(len(v) for v in curves.values())} cells")
 
 
 def main(argv=None):
@@ -346,6 +429,8 @@ def main(argv=None):
                         "writes its own, e.g. evaluation_learned.csv; report reads them all)")
     r = sub.add_parser("report", help="long_delay.md and long_delay.png from evaluation.csv")
     r.add_argument("--out", default="runs/long_delay_eval", help="the folder of evaluation.csv")
+    r.add_argument("--policies", default=None,
+                   help="the long-delay grid's root, for the learning curves (default: --out)")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     if args.stage == "report":

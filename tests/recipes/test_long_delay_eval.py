@@ -105,3 +105,42 @@ def test_bad_choices():
         ld.main(["evaluate", "--cases", "nominal,bogus"])
     with pytest.raises(SystemExit, match="allowed values"):
         ld.main(["evaluate", "--scenarios", "c-99"])
+
+
+def _metrics_cell(root, scenario, name, evals, finished=True):
+    cell = root / scenario / name
+    cell.mkdir(parents=True)
+    lines = ["frames,updates,eval_success"] + [f"{f},{f},{s}" for f, s in evals]
+    (cell / "metrics.csv").write_text("\n".join(lines) + "\n")
+    if finished:
+        (cell / "eval.json").write_text(json.dumps({"success_rate": evals[-1][1]}))
+
+
+def test_learning_curves_steps_to_and_report(tmp_path):
+    root = tmp_path / "grid"
+    _metrics_cell(root, "c-64", "bsac-s0", [(10000, 0.5), (20000, 0.9), (30000, 0.85), (40000, 0.95)])
+    _metrics_cell(root, "c-64", "bsac-s1", [(10000, 0.2), (20000, 0.6), (30000, 1.0), (40000, 1.0)])
+    _metrics_cell(root, "c-64", "vdpo-s0", [(10000, 0.1), (20000, 0.3), (30000, 0.4), (40000, 0.5)])
+    _metrics_cell(root, "c-32", "adsac-s0", [(10000, 0.95)], finished=False)  # still training: left out
+    curves = ld.learning_curves(root)
+    assert set(curves) == {("c-64", "bsac"), ("c-64", "vdpo")}
+    assert [s for s, _ in curves[("c-64", "bsac")]] == [0, 1]
+    s0 = dict(curves[("c-64", "bsac")])[0]
+    # the first evaluation at or above the threshold, not the last nor a later one
+    assert ld.steps_to(s0, 0.9) == 20000 and ld.steps_to(s0, 0.95) == 40000
+    assert ld.steps_to(dict(curves[("c-64", "vdpo")])[0], 0.9) is None
+    md = ld.curves_markdown(curves)
+    assert "| c-64 | bsac | 0, 1 | 20 / 30 | 40 / 30 | 0.95 / 1.00 |" in md
+    assert "| c-64 | vdpo | 0 | - | - | 0.50 |" in md
+    assert "adsac" not in md
+    # report: the section in long_delay.md and the curves' figure, read from --policies
+    out = tmp_path / "out"
+    out.mkdir()
+    row = {c: "" for c in ld.COLUMNS} | {"scenario": "c-64", "case": "nominal", "contender": "predictive",
+                                         "success_rate": 1.0, "success_rate_stderr": 0.0, "steps_mean": 97.0,
+                                         "steps_std": 1.0, "return_mean": 0.0, "us_per_decision": 5.0,
+                                         "episodes": 2, "seed": 31337, "wall_s": 1.0}
+    ld.write_rows(out / "evaluation.csv", [row])
+    ld.main(["report", "--out", str(out), "--policies", str(root)])
+    assert "| c-64 | bsac | 0, 1 |" in (out / "long_delay.md").read_text()
+    assert (out / "long_delay_curves.png").read_bytes()[:4] == b"\x89PNG"
