@@ -50,6 +50,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from evaluate_classical import Timed, make_controller  # noqa: E402
+from plot_run import read_run  # noqa: E402
 from utils import git_commit  # noqa: E402
 
 from torchrl_teleop.controllers import PredictiveController, RobotModel  # noqa: E402
@@ -94,14 +95,21 @@ COLUMNS = ["scenario", "case", "contender", "policy_seed", "success_rate", "succ
            "steps_std", "return_mean", "us_per_decision", "episodes", "seed", "wall_s", "source"]
 
 
-def learned_policies(root: Path, scenario: str) -> list[tuple[str, int, Path]]:
-    """(algorithm, seed, policy file) of every finished cell of ``scenario`` under ``root``."""
+def finished_cells(root: Path, scenario: str) -> list[tuple[str, int, Path]]:
+    """(algorithm, seed, cell folder) of every finished cell (``eval.json`` present) of
+    ``scenario`` under ``root``."""
     out = []
     for cell in sorted((root / scenario).glob("*-s*")):
         alg, _, seed = cell.name.rpartition("-s")
-        if (cell / "eval.json").is_file() and (cell / "policy.pt").is_file() and seed.isdigit():
-            out.append((alg, int(seed), cell / "policy.pt"))
+        if seed.isdigit() and (cell / "eval.json").is_file():
+            out.append((alg, int(seed), cell))
     return out
+
+
+def learned_policies(root: Path, scenario: str) -> list[tuple[str, int, Path]]:
+    """(algorithm, seed, policy file) of every finished cell of ``scenario`` under ``root``."""
+    return [(alg, seed, cell / "policy.pt") for alg, seed, cell in finished_cells(root, scenario)
+            if (cell / "policy.pt").is_file()]
 
 
 def read_rows(path: Path) -> list[dict]:
@@ -320,15 +328,19 @@ def learning_curves(root: Path) -> dict[tuple[str, str], list[tuple[int, list[tu
     ``metrics.csv`` of every finished cell (``eval.json`` present) under ``root``."""
     out: dict = {}
     for scen in SCENARIOS:
-        for cell in sorted((root / scen).glob("*-s*")):
-            alg, _, seed = cell.name.rpartition("-s")
-            if not (seed.isdigit() and (cell / "eval.json").is_file() and (cell / "metrics.csv").is_file()):
+        for alg, seed, cell in finished_cells(root, scen):
+            if not (cell / "metrics.csv").is_file():
                 continue
-            curve = [(int(r["frames"]), float(r["eval_success"]))
-                     for r in csv.DictReader(open(cell / "metrics.csv", newline="")) if r.get("eval_success", "") != ""]
+            run = read_run(cell)
+            curve = [(f, s) for f, s in zip(run["frames"], run.get("eval_success", [])) if s == s]  # NaN: no eval
             if curve:
-                out.setdefault((scen, alg), []).append((int(seed), curve))
+                out.setdefault((scen, alg), []).append((seed, curve))
     return out
+
+
+def _curve_algorithms(curves: dict) -> list[str]:
+    """The algorithms of ``curves``, the grid's own first, in a fixed order (one colour each)."""
+    return _order([{"a": a} for _, a in curves], "a", ["bsac", "sacas", "adsac", "vdpo"])
 
 
 def steps_to(curve: list[tuple[int, float]], threshold: float) -> Optional[int]:
@@ -339,7 +351,7 @@ def steps_to(curve: list[tuple[int, float]], threshold: float) -> Optional[int]:
 def curves_markdown(curves: dict) -> str:
     if not curves:
         return ""
-    algs = _order([{"a": a} for _, a in curves], "a", ["bsac", "sacas", "adsac", "vdpo"])
+    algs = _curve_algorithms(curves)
     L = ["## Sample efficiency (periodic evaluation during training)", "",
          "From each finished cell's `metrics.csv`: the deterministic evaluation every 10k env steps "
          "(20 episodes, the training's evaluation seed, not the held-out one). Cell: env steps (k) of the "
@@ -368,15 +380,16 @@ def curves_png(curves: dict) -> bytes:
     import matplotlib.pyplot as plt
 
     scens = [s for s in SCENARIOS if any(k[0] == s for k in curves)]
-    algs = _order([{"a": a} for _, a in curves], "a", ["bsac", "sacas", "adsac", "vdpo"])
+    algs = _curve_algorithms(curves)
     fig, axes = plt.subplots(1, len(scens), figsize=(3.8 * len(scens), 3.2), squeeze=False, sharey=True)
     for ax, scen in zip(axes.flat, scens):
         for i, alg in enumerate(algs):
             runs = curves.get((scen, alg))
             if not runs:
                 continue
-            steps = sorted(set.intersection(*[{f for f, _ in c} for _, c in runs]))
-            vals = [[dict(c)[f] for _, c in runs] for f in steps]
+            by_step = [dict(c) for _, c in runs]
+            steps = sorted(set.intersection(*[set(d) for d in by_step]))
+            vals = [[d[f] for d in by_step] for f in steps]
             xs = [f / 1000 for f in steps]
             ax.plot(xs, [sum(v) / len(v) for v in vals], color=f"C{i}", label=f"{alg} ({len(runs)})", lw=1.3)
             if len(runs) > 1:

@@ -33,7 +33,9 @@ from train_config import fault_label
 from torchrl_teleop.scenarios import link_name
 
 RECIPES = Path(__file__).resolve().parent
-COMMIT_FILES = ("config.yaml", "metrics.csv", "train_metrics.csv", "eval.json")
+# a finished cell's files to commit; the final policy of every algorithm, since the long-delay
+# study evaluates each learned policy of its grid under every mismatch case (SACAS's included)
+COMMIT_FILES = ("config.yaml", "metrics.csv", "train_metrics.csv", "eval.json", "policy.pt")
 
 
 def grid_config(grid: str = "fig5") -> dict:
@@ -140,10 +142,6 @@ def main(argv=None):
         for r in st["rows"]:
             if r["state"] == "done":
                 files = [r["dir"] / f for f in COMMIT_FILES if (r["dir"] / f).exists()]
-                # the policies of BSAC and its variants and of the losses of their own (the
-                # long-delay study evaluates them under every mismatch case)
-                if r["algorithm"].split("-")[0] in ("bsac", "adsac", "vdpo") and (r["dir"] / "policy.pt").exists():
-                    files.append(r["dir"] / "policy.pt")
                 print("\n".join(str(f) for f in files))
         return st
     word = {"done": "done", "partial": "partial", "empty": "not started"}

@@ -101,6 +101,14 @@ def test_status_lists_cells_in_grid_order_and_the_files_to_commit(tmp_path, caps
     mod.main(["--root", str(root), "--seeds", "0", "--scenarios", "c-2", "--algorithms", "bsac", "sacas", "--finished"])
     files = capsys.readouterr().out.split()
     assert sorted(Path(f).name for f in files) == ["eval.json", "metrics.csv", "policy.pt"]
+    # a finished SACAS cell's policy is committed too (the long-delay study evaluates every learned policy)
+    (root / "c-2" / "sacas-s0" / "eval.json").write_text(json.dumps({"wall_s": 300.0}))
+    (root / "c-2" / "sacas-s0" / "policy.pt").write_bytes(b"x")
+    mod.main(["--root", str(root), "--seeds", "0", "--scenarios", "c-2", "--algorithms", "bsac", "sacas", "--finished"])
+    files = capsys.readouterr().out.split()
+    assert sorted(str(Path(f).relative_to(root)) for f in files if f.endswith("policy.pt")) == \
+        ["c-2/bsac-s0/policy.pt", "c-2/sacas-s0/policy.pt"]
+    assert not any(f.endswith("checkpoint.pt") for f in files)
 
 
 def test_status_estimates_from_the_cells_finished_last(tmp_path, capsys):
