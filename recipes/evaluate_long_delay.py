@@ -11,7 +11,10 @@ initial states, nominal and under the faults that break a nominal-model predicto
     python recipes/evaluate_long_delay.py report --out results/long_delay
 
 Scenarios (``recipes/grid/long_delay.yaml``): ``c-16``, ``c-32``, ``c-64`` (d_o = d_a = d/2)
-and ``r-32`` (d_a = 16, d_o = 16 + U{0..16}), at T_m = 0.04 s per control step.
+and ``r-32`` (d_a = 16, d_o = 16 + U{0..16}), at T_m = 0.04 s per control step; and ``none``,
+no delay, where the grid's delay-free SAC (``none/sac-s<seed>``, the ceiling) is evaluated,
+beside the Jacobian law on the current state (there the predictor and the oracle are the same
+law on the same state, so they get no rows of their own).
 
 Contenders:
 
@@ -23,7 +26,10 @@ Contenders:
   weak actuators, the friction), where the case is a model parameter; joint failures
   and packet loss are not model parameters, so it has no row there;
 - every learned policy found under ``--policies`` (``<scenario>/<algorithm>-s<seed>/``
-  with ``eval.json``, so finished cells only), all seeds, no picking.
+  with ``eval.json``, so finished cells only), all seeds, no picking;
+- ``sac``: the delay-free SAC cells (``none/sac-s<seed>``), on every link too, deployed as
+  trained (reading the latest observation that has arrived, as ``recipes/evaluate.py`` deploys
+  it): how far a policy that ignores the link falls from its own ceiling.
 
 Gains: ``results/classical/tuning.json`` (tuned on training seeds 0-4 over the Fig. 5
 scenarios; no retuning for long links). Cases (``CASES``): the nominal robot; a 30 kg
@@ -55,12 +61,15 @@ from utils import git_commit  # noqa: E402
 
 from torchrl_teleop.controllers import PredictiveController, RobotModel  # noqa: E402
 from torchrl_teleop.envs import ActuatorGain, BaseMass, JointFriction  # noqa: E402
-from torchrl_teleop.experiment import atomic_write_bytes, evaluate, figure_png, load_policy  # noqa: E402
+from torchrl_teleop.experiment import DelayConfig, atomic_write_bytes, evaluate, figure_png, load_policy  # noqa: E402
 from torchrl_teleop.scenarios import scenario  # noqa: E402
 from torchrl_teleop.transforms import PacketLoss, PeriodicJointFailure  # noqa: E402
 
-SCENARIOS = {name: scenario(name) for name in ("c-16", "c-32", "r-32", "c-64")}
+#: ``none`` (no delay: the delay-free SAC ceiling) and the long links, shortest first.
+SCENARIOS = {"none": DelayConfig(0), **{name: scenario(name) for name in ("c-16", "c-32", "r-32", "c-64")}}
 CLASSICAL = ("jacobian", "predictive", "oracle")
+#: The grid's folder and algorithm name of delay-free SAC (``recipes/train_config.scenario_name``).
+CEILING = ("none", "sac")
 
 
 @dataclass
@@ -107,9 +116,12 @@ def finished_cells(root: Path, scenario: str) -> list[tuple[str, int, Path]]:
 
 
 def learned_policies(root: Path, scenario: str) -> list[tuple[str, int, Path]]:
-    """(algorithm, seed, policy file) of every finished cell of ``scenario`` under ``root``."""
-    return [(alg, seed, cell / "policy.pt") for alg, seed, cell in finished_cells(root, scenario)
-            if (cell / "policy.pt").is_file()]
+    """(algorithm, seed, policy file) of every finished cell of ``scenario`` under ``root``,
+    then, on a link, the delay-free SAC cells of ``none/`` (deployed on that link)."""
+    cells = finished_cells(root, scenario)
+    if scenario != CEILING[0]:
+        cells += [c for c in finished_cells(root, CEILING[0]) if c[0] == CEILING[1]]
+    return [(alg, seed, cell / "policy.pt") for alg, seed, cell in cells if (cell / "policy.pt").is_file()]
 
 
 def read_rows(path: Path) -> list[dict]:
@@ -180,6 +192,8 @@ def run_evaluate(args, command: str) -> list[dict]:
             for c in CLASSICAL:
                 if c not in contenders or (c == "oracle" and case.true_model is None):
                     continue
+                if scen == CEILING[0] and c != "jacobian":
+                    continue  # no delay: the predictor's (and the oracle's) state is the observed one
                 jobs.append((c, "", "classical"))
             jobs += [(alg, seed, str(path)) for alg, seed, path in learned]
             for name, pseed, source in jobs:
@@ -196,9 +210,11 @@ def run_evaluate(args, command: str) -> list[dict]:
                     pmeta = None
                 else:
                     policy, pmeta = load_policy(source)
+                # delay-free SAC reads the held observation (as Mapping does); the rest the augmented state
+                run_as = "mapping" if pmeta is not None and pmeta["algorithm"] == "sac" else "bsac"
                 timed = Timed(policy)
                 t0 = time.time()
-                res = evaluate(timed, delay, "bsac", episodes=args.episodes, seed=args.seed, meta=pmeta, **case.faults())
+                res = evaluate(timed, delay, run_as, episodes=args.episodes, seed=args.seed, meta=pmeta, **case.faults())
                 row.update(success_rate=round(res["success_rate"], 4), success_rate_stderr=round(res["success_rate_stderr"], 4),
                            steps_mean=round(res["steps_mean"], 2), steps_std=round(res["steps_std"], 2),
                            return_mean=round(res["return_mean"], 2), us_per_decision=round(timed.us_per_decision(), 1),
@@ -252,7 +268,8 @@ def to_markdown(rows: list[dict], meta: dict) -> str:
          "the per-seed success in brackets", "",
          "Contenders: `jacobian` the law on the late observation; `predictive` the law on the state a nominal "
          "model copy predicts; `oracle` the predictor with the case's true model (where the case is a model "
-         "parameter); the rest are policies trained on that link.", ""]
+         "parameter); `sac` delay-free SAC, trained without delay (its ceiling is the `none` column, no delay; "
+         "on a link it reads the latest observation that arrived); the rest are policies trained on that link.", ""]
     for case in cases:
         L += [f"## {CASES[case].label if case in CASES else case}", "",
               "| contender | " + " | ".join(scens) + " |", "| --- |" + " ---: |" * len(scens)]
@@ -340,7 +357,7 @@ def learning_curves(root: Path) -> dict[tuple[str, str], list[tuple[int, list[tu
 
 def _curve_algorithms(curves: dict) -> list[str]:
     """The algorithms of ``curves``, the grid's own first, in a fixed order (one colour each)."""
-    return _order([{"a": a} for _, a in curves], "a", ["bsac", "sacas", "adsac", "vdpo"])
+    return _order([{"a": a} for _, a in curves], "a", ["bsac", "sacas", "adsac", "vdpo", "sac"])
 
 
 def steps_to(curve: list[tuple[int, float]], threshold: float) -> Optional[int]:

@@ -144,3 +144,32 @@ def test_learning_curves_steps_to_and_report(tmp_path):
     ld.main(["report", "--out", str(out), "--policies", str(root)])
     assert "| c-64 | bsac | 0, 1 |" in (out / "long_delay.md").read_text()
     assert (out / "long_delay_curves.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_delay_free_sac_ceiling_and_deployed_on_a_link(tmp_path):
+    # the grid's delay-free SAC lands in none/sac-s<seed>: evaluated at no delay (the ceiling,
+    # beside the Jacobian law alone) and on each link, reading the held observation
+    root, out = tmp_path / "grid", tmp_path / "out"
+    env = make_env("sac", DelayConfig(0), num_envs=1, seed=0)
+    n_in = env.observation_spec["observation"].shape[-1]
+    actor = make_actor("observation", n_in, FreeFloatingEnv().action_spec, hidden=(8, 8))
+    cell = root / "none" / "sac-s0"
+    cell.mkdir(parents=True)
+    save_policy(cell / "policy.pt", actor, algorithm="sac", delay=DelayConfig(0), hidden=(8, 8), in_dim=n_in)
+    (cell / "eval.json").write_text(json.dumps({"success_rate": 0.0}))
+    assert [(a, s) for a, s, _ in ld.learned_policies(root, "c-16")] == [("sac", 0)]
+    rows = ld.main(["evaluate", "--scenarios", "none,c-16", "--cases", "nominal,loss0.5", "--episodes", "2",
+                    "--policies", str(root), "--out", str(out)])
+    got = {(r["scenario"], r["case"], r["contender"]) for r in rows}
+    assert got == {(s, c, k) for c in ("nominal", "loss0.5") for s, k in
+                   [("none", "jacobian"), ("none", "sac"), ("c-16", "jacobian"), ("c-16", "predictive"), ("c-16", "sac")]}
+    policy, meta = ld.load_policy(cell / "policy.pt")
+    for scen in ("none", "c-16"):
+        ref = ld.evaluate(policy, ld.SCENARIOS[scen], "mapping", episodes=2, seed=31337, meta=meta)
+        row = next(r for r in rows if (r["scenario"], r["case"], r["contender"]) == (scen, "nominal", "sac"))
+        assert row["return_mean"] == round(ref["return_mean"], 2)
+    # the delay-free policy's returns differ once its observations are 8 steps late
+    assert len({r["return_mean"] for r in rows if r["contender"] == "sac" and r["case"] == "nominal"}) == 2
+    ld.main(["report", "--out", str(out)])
+    md = (out / "long_delay.md").read_text()
+    assert "| contender | none | c-16 |" in md and "| sac |" in md
