@@ -35,6 +35,7 @@ from pathlib import Path
 
 import torch
 
+from torchrl_teleop.algorithms import deployed_as
 from torchrl_teleop.envs import OBSTACLE_LAYOUTS
 from torchrl_teleop.experiment import (
     INITIAL_COMMANDS,
@@ -155,7 +156,7 @@ def main(argv=None) -> dict:
         # The policy's own history K, or a clear error (before any episode) if K cannot cover the link.
         delay = check_policy_covers(meta, DelayConfig(**{**stored, **given}))
         # Delay-free SAC deployed under a link reads the held observation, as Mapping does.
-        run_as = "mapping" if algorithm == "sac" else algorithm
+        run_as = deployed_as(algorithm)
     env = policy_env(meta, args.policy)
     if env["name"] != "freefloating":
         given = [f for f, v in (("--obstacles", args.obstacles), ("--obstacle-layout", args.obstacle_layout),

@@ -59,6 +59,7 @@ from evaluate_classical import Timed, make_controller  # noqa: E402
 from plot_run import read_run  # noqa: E402
 from utils import git_commit  # noqa: E402
 
+from torchrl_teleop.algorithms import deployed_as  # noqa: E402
 from torchrl_teleop.controllers import PredictiveController, RobotModel  # noqa: E402
 from torchrl_teleop.envs import ActuatorGain, BaseMass, JointFriction  # noqa: E402
 from torchrl_teleop.experiment import DelayConfig, atomic_write_bytes, evaluate, figure_png, load_policy  # noqa: E402
@@ -210,8 +211,9 @@ def run_evaluate(args, command: str) -> list[dict]:
                     pmeta = None
                 else:
                     policy, pmeta = load_policy(source)
-                # delay-free SAC reads the held observation (as Mapping does); the rest the augmented state
-                run_as = "mapping" if pmeta is not None and pmeta["algorithm"] == "sac" else "bsac"
+                # the controllers read the augmented state (BSAC's env); a learned policy acts in its own
+                # algorithm's env (delay-free SAC in Mapping's: the latest observation that arrived)
+                run_as = "bsac" if pmeta is None else deployed_as(pmeta["algorithm"])
                 timed = Timed(policy)
                 t0 = time.time()
                 res = evaluate(timed, delay, run_as, episodes=args.episodes, seed=args.seed, meta=pmeta, **case.faults())

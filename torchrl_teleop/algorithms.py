@@ -18,7 +18,7 @@
 
 from __future__ import annotations
 
-__all__ = ["ALGORITHMS", "BSAC_LOSS_ALGORITHMS", "OWN_LOSS_ALGORITHMS", "POLICY_KEY", "check_algorithm"]
+__all__ = ["ALGORITHMS", "BSAC_LOSS_ALGORITHMS", "OWN_LOSS_ALGORITHMS", "POLICY_KEY", "check_algorithm", "deployed_as"]
 
 #: The algorithms BSACLoss trains (the same loss, other keys).
 BSAC_LOSS_ALGORITHMS = ("bsac", "sacas", "mapping", "sac")
@@ -36,3 +36,16 @@ def check_algorithm(algorithm: str, allowed=ALGORITHMS) -> str:
     if algorithm not in allowed:
         raise ValueError(f"algorithm={algorithm!r} is not supported; allowed values: {list(allowed)}")
     return algorithm
+
+
+def deployed_as(algorithm: str) -> str:
+    """The algorithm whose env a policy of ``algorithm`` is evaluated in on a delayed link:
+    delay-free SAC reads the latest observation that arrived, as Mapping does; every other
+    policy acts in its own algorithm's env.
+
+    Example:
+        >>> from torchrl_teleop.algorithms import deployed_as
+        >>> deployed_as("sac"), deployed_as("vdpo")
+        ('mapping', 'vdpo')
+    """
+    return "mapping" if check_algorithm(algorithm) == "sac" else algorithm
