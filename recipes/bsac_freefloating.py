@@ -58,6 +58,7 @@ from train_config import (
     delay_config,
     register_configs,
     to_yaml,
+    update_after,
 )
 
 from utils import (  # the run folder, logs, checkpoints: recipes/utils.py
@@ -252,6 +253,7 @@ def train(cfg: DictConfig, out: Path, resume: bool) -> dict:
     if remaining <= 0:
         print(f"{out} already has {frames} >= collector.total_frames={total_frames} frames")
     random_left = max(0, cfg.collector.init_random_frames - frames)
+    first_update = update_after(cfg)  # optim.update_after, else collector.init_random_frames
     collector = None
     if remaining > 0:
         collector = Collector(
@@ -332,7 +334,7 @@ def train(cfg: DictConfig, out: Path, resume: bool) -> dict:
             rb.extend(loss.n_step_rows(batch.select(*store_keys, strict=False), n_step).reshape(-1))
         else:
             rb.extend(batch.reshape(-1).select(*store_keys))
-        if frames >= cfg.collector.init_random_frames and len(rb) >= cfg.optim.batch_size:
+        if frames >= first_update and len(rb) >= cfg.optim.batch_size:
             n_up = max(1, int(round(cfg.optim.utd * n)))
             for i in range(n_up):
                 if warmup and updates + i in (0, warmup):

@@ -88,6 +88,7 @@ class OptimSection:
     gamma: float = 0.99
     tau: float = 0.005
     alpha_init: float = 1.0
+    update_after: Optional[int] = None  # env frames before the first update; None: collector.init_random_frames (a smaller value updates while still acting at random, as BPQL does from 1k)
     actor_warmup: int = 0  # first updates that train the critic only (actor and alpha frozen): fine-tuning from run.init_policy
     target_entropy: Optional[float] = None  # the temperature's entropy target; None: "auto", -dim(A) (-3 on FreeFloating)
     n_step: int = 1  # n-step targets (objectives.nstep): rewards summed over up to n steps of an episode; 1: the paper's one-step target (BSAC, SACAS, Mapping, SAC)
@@ -214,6 +215,13 @@ def _unknown_keys(cfg: DictConfig) -> list[str]:
     return walk(cfg, schema, "")
 
 
+def update_after(cfg: DictConfig) -> int:
+    """The env frames collected before the first gradient update: ``optim.update_after``, or
+    ``collector.init_random_frames`` where it is null (the recipe's default)."""
+    ua = cfg.optim.get("update_after")
+    return cfg.collector.init_random_frames if ua is None else ua
+
+
 def validate(cfg: DictConfig) -> DictConfig:
     """Checks every value up front; raises ValueError naming the key and the allowed values."""
     from torchrl_teleop.algorithms import BSAC_LOSS_ALGORITHMS, check_algorithm
@@ -260,6 +268,10 @@ def validate(cfg: DictConfig) -> DictConfig:
         raise ValueError(f"optim.actor_lr must be null or a finite number > 0, got {cfg.optim.actor_lr}")
     if cfg.optim.actor_warmup < 0:
         raise ValueError(f"optim.actor_warmup must be an integer >= 0 (updates), got {cfg.optim.actor_warmup}")
+    ua = cfg.optim.update_after
+    if ua is not None and (isinstance(ua, bool) or not isinstance(ua, int) or ua < 0):
+        raise ValueError(f"optim.update_after must be null (collector.init_random_frames) or an integer >= 0 "
+                         f"(env frames), got {ua!r}")
     if cfg.collector.init_random_frames < 0:
         raise ValueError(f"collector.init_random_frames must be >= 0, got {cfg.collector.init_random_frames}")
     if cfg.collector.frames_per_batch % cfg.env.num_envs:
@@ -304,12 +316,13 @@ def validate(cfg: DictConfig) -> DictConfig:
     # holds a training batch; a budget that never gets there trains nothing.
     fpb = cfg.collector.frames_per_batch
     collected = -(-cfg.collector.total_frames // fpb) * fpb
-    first = max(cfg.collector.init_random_frames, cfg.optim.batch_size)
+    start_key = "collector.init_random_frames" if ua is None else "optim.update_after"
+    first = max(update_after(cfg), cfg.optim.batch_size)
     if collected < first:
-        fix = [f"{k}={max(1, collected // 4)}" for k, v in (("collector.init_random_frames", cfg.collector.init_random_frames),
+        fix = [f"{k}={max(1, collected // 4)}" for k, v in ((start_key, update_after(cfg)),
                                                           ("optim.batch_size", cfg.optim.batch_size)) if v > collected]
         raise ValueError(f"collector.total_frames={cfg.collector.total_frames} performs no gradient update: updates "
-                         f"start once init_random_frames ({cfg.collector.init_random_frames}) and optim.batch_size "
+                         f"start once {start_key} ({update_after(cfg)}) and optim.batch_size "
                          f"({cfg.optim.batch_size}) frames are collected. Set {' '.join(fix)}, or raise "
                          f"collector.total_frames to at least {first}, or use +preset=smoke (a run of under a minute)")
     if cfg.run.init_policy and not Path(cfg.run.init_policy).is_file():
