@@ -295,6 +295,76 @@ def to_markdown(rows: list[dict], meta: dict) -> str:
     return "\n".join(L)
 
 
+#: The issue's bars: the best learned policy at c-64 on the nominal robot, and its margin over the
+#: nominal-model predictor in every mismatch case on the links of at least ``LONG_LINK`` steps.
+NOMINAL_BAR, MARGIN_BAR, LONG_LINK = 0.9, 0.1, 32
+
+
+def _best_learned(summ: dict, scen: str, case: str) -> Optional[tuple[str, dict]]:
+    """The learned contender with the highest mean success over its seeds (fewer steps on a tie)."""
+    found = [(c, v) for (s, k, c), v in summ.items() if s == scen and k == case and c not in CLASSICAL]
+    return min(found, key=lambda cv: (-round(cv[1]["success"], 4), cv[1]["steps"], cv[0]), default=None)
+
+
+def targets(rows: list[dict]) -> list[dict]:
+    """The issue's targets from the rows: the c-64 nominal bar, then one entry per mismatch case and
+    long link (``LONG_LINK`` steps or more) where both a learned policy and the predictor were
+    evaluated. The best learned contender is chosen by its mean success over every seed it has
+    (no seed picking); a case is met when it beats the predictor by ``MARGIN_BAR`` or more, or
+    when both reach 1.00 and it needs fewer steps."""
+    summ = summary(rows)
+    out = []
+    best = _best_learned(summ, "c-64", "nominal")
+    if best is not None:
+        c, v = best
+        out.append({"scenario": "c-64", "case": "nominal", "contender": c, "seeds": len(v["per_seed"]),
+                    "success": v["success"], "steps": v["steps"], "met": v["success"] >= NOMINAL_BAR})
+    long_links = [s for s, d in SCENARIOS.items() if d.delay >= LONG_LINK]  # the round trip d (r-32: 32)
+    for case in CASES:
+        if case == "nominal":
+            continue
+        for scen in long_links:
+            best, pred = _best_learned(summ, scen, case), summ.get((scen, case, "predictive"))
+            if best is None or pred is None:
+                continue
+            c, v = best
+            margin = v["success"] - pred["success"]
+            faster = round(v["success"], 4) >= 1.0 and round(pred["success"], 4) >= 1.0 and v["steps"] < pred["steps"]
+            out.append({"scenario": scen, "case": case, "contender": c, "seeds": len(v["per_seed"]),
+                        "success": v["success"], "steps": v["steps"], "predictive": pred["success"],
+                        "predictive_steps": pred["steps"], "margin": margin,
+                        "met": round(margin, 4) >= MARGIN_BAR or faster})
+    return out
+
+
+def targets_markdown(rows: list[dict]) -> str:
+    ts = targets(rows)
+    if not ts:
+        return ""
+    L = ["## The issue's targets, as measured", "",
+         f"The best learned contender per cell by its mean success over all its seeds (seeds in brackets). "
+         f"At c-64 on the nominal robot the bar is {NOMINAL_BAR:.1f}; in every mismatch case on a link of "
+         f"{LONG_LINK} steps or more it is to beat the nominal-model predictor by {MARGIN_BAR:.1f}, or to "
+         "match its 1.00 in fewer steps.", ""]
+    nominal = [t for t in ts if t["case"] == "nominal"]
+    for t in nominal:
+        L.append(f"- c-64, nominal: {t['contender']} ({t['seeds']}) {t['success']:.2f} / {t['steps']:.0f} steps: "
+                 + ("**met**" if t["met"] else "missed"))
+    cases = [t for t in ts if t["case"] != "nominal"]
+    if cases:
+        met = sum(t["met"] for t in cases)
+        L += [f"- mismatch cases: **{met} of {len(cases)} met**", "",
+              "| case | link | best learned (seeds) | success / steps | predictive | margin | met |",
+              "| --- | --- | --- | ---: | ---: | ---: | --- |"]
+        for t in cases:
+            label = CASES[t["case"]].label
+            L.append(f"| {label} | {t['scenario']} | {t['contender']} ({t['seeds']}) | {t['success']:.2f} / "
+                     f"{t['steps']:.0f} | {t['predictive']:.2f} / {t['predictive_steps']:.0f} | {t['margin']:+.2f} | "
+                     + ("**yes**" if t["met"] else "no") + " |")
+    L.append("")
+    return "\n".join(L)
+
+
 def to_png(rows: list[dict]) -> bytes:
     """One panel per case: success against the link, one line per contender (min-max over seeds)."""
     import matplotlib
@@ -458,7 +528,8 @@ def report(args) -> None:
     meta = {"command": " ; ".join(m["command"] for m in metas), "commit": ", ".join(dict.fromkeys(m["commit"] for m in metas)),
             "date": max((m.get("date", "") for m in metas), default=""), "gains": metas[0]["gains"] if metas else ""}
     curves = learning_curves(Path(args.policies) if args.policies else out)
-    atomic_write_bytes(out / "long_delay.md", (to_markdown(rows, meta) + curves_markdown(curves)).encode())
+    atomic_write_bytes(out / "long_delay.md", (to_markdown(rows, meta) + targets_markdown(rows)
+                                               + curves_markdown(curves)).encode())
     atomic_write_bytes(out / "long_delay.png", to_png(rows))
     print(f"wrote {out / 'long_delay.md'} and {out / 'long_delay.png'} from {len(rows)} rows")
     if curves:

@@ -178,3 +178,43 @@ def test_delay_free_sac_ceiling_and_deployed_on_a_link(tmp_path):
     ld.main(["report", "--out", str(out)])
     md = (out / "long_delay.md").read_text()
     assert "| contender | none | c-16 |" in md and "| sac |" in md
+
+
+def _row(scen, case, contender, success, steps, seed=""):
+    return {"scenario": scen, "case": case, "contender": contender, "policy_seed": seed, "success_rate": success,
+            "steps_mean": steps, "success_rate_stderr": 0.0, "steps_std": 0.0, "return_mean": 0.0,
+            "us_per_decision": 1.0, "episodes": 100, "seed": 31337, "wall_s": 1.0, "source": ""}
+
+
+def test_targets_best_learned_by_mean_over_seeds_against_the_predictor():
+    rows = [
+        _row("c-64", "nominal", "predictive", 1.0, 97), _row("c-64", "nominal", "bsac", 0.95, 110, 0),
+        _row("c-64", "nominal", "bsac", 0.83, 120, 1),  # mean 0.89: below the bar on the mean, not seed 0's 0.95
+        # joint 2 at c-64: vdpo's best seed (0.99) loses to bsac's mean (0.90 > 0.85); margin 0.90 - 0.72
+        _row("c-64", "joint2_T15", "predictive", 0.72, 170), _row("c-64", "joint2_T15", "bsac", 0.90, 130, 0),
+        _row("c-64", "joint2_T15", "vdpo", 0.99, 100, 0), _row("c-64", "joint2_T15", "vdpo", 0.71, 160, 1),
+        # a wrong mass at c-32: both at 1.00, the learned policy sooner: met; at r-32 level but slower: not
+        _row("c-32", "base30", "predictive", 1.0, 67), _row("c-32", "base30", "bsac", 1.0, 60, 0),
+        _row("r-32", "base30", "predictive", 1.0, 70), _row("r-32", "base30", "bsac", 1.0, 80, 0),
+        # +0.09 is short of the margin; the oracle is a classical contender, never the best learned
+        _row("r-32", "weak0.6", "predictive", 0.80, 100), _row("r-32", "weak0.6", "oracle", 1.0, 90),
+        _row("r-32", "weak0.6", "adsac", 0.89, 100, 0),
+        # c-16 is shorter than 32 steps, and a case without the predictor has no entry
+        _row("c-16", "friction", "predictive", 0.5, 200), _row("c-16", "friction", "bsac", 1.0, 60, 0),
+        _row("c-64", "loss0.5", "bsac", 1.0, 100, 0),
+    ]
+    ts = {(t["scenario"], t["case"]): t for t in ld.targets(rows)}
+    assert set(ts) == {("c-64", "nominal"), ("c-64", "joint2_T15"), ("c-32", "base30"), ("r-32", "base30"),
+                       ("r-32", "weak0.6")}
+    nom = ts["c-64", "nominal"]
+    assert nom["contender"] == "bsac" and nom["seeds"] == 2 and nom["success"] == pytest.approx(0.89) and not nom["met"]
+    j = ts["c-64", "joint2_T15"]
+    assert j["contender"] == "bsac" and j["margin"] == pytest.approx(0.18) and j["met"]
+    assert ts["c-32", "base30"]["met"] and not ts["r-32", "base30"]["met"]
+    w = ts["r-32", "weak0.6"]
+    assert w["contender"] == "adsac" and w["margin"] == pytest.approx(0.09) and not w["met"]
+    md = ld.targets_markdown(rows)
+    assert "- c-64, nominal: bsac (2) 0.89 / 115 steps: missed" in md
+    assert "**2 of 4 met**" in md
+    assert "| joint 2 off 15 of 20 steps | c-64 | bsac (1) | 0.90 / 130 | 0.72 / 170 | +0.18 | **yes** |" in md
+    assert ld.targets_markdown([_row("c-64", "nominal", "predictive", 1.0, 97)]) == ""
