@@ -3,6 +3,9 @@
 - ``bsac``, ``sacas``, ``mapping``, ``sac`` (delay-free): one loss,
   :class:`~torchrl_teleop.objectives.BSACLoss`, with other keys
   (:func:`~torchrl_teleop.objectives.bsac_keys`, the table of docs/keys.md);
+- ``pbsac`` (predictive BSAC): BSAC whose augmented state also carries the nominal-model
+  forecast of the current state (:class:`~torchrl_teleop.controllers.NominalForecast`, the
+  predictor's own prediction), FreeFloating only;
 - ``adsac``, ``vdpo``: losses of their own
   (:class:`~torchrl_teleop.objectives.ADSACLoss`, :class:`~torchrl_teleop.objectives.VDPOLoss`),
   on BSAC's env (the augmented state and the belief).
@@ -13,7 +16,7 @@
     >>> check_algorithm("ppo")
     Traceback (most recent call last):
     ...
-    ValueError: algorithm='ppo' is not supported; allowed values: ['bsac', 'sacas', 'mapping', 'sac', 'adsac', 'vdpo']
+    ValueError: algorithm='ppo' is not supported; allowed values: ['bsac', 'sacas', 'mapping', 'sac', 'pbsac', 'adsac', 'vdpo']
 """
 
 from __future__ import annotations
@@ -21,14 +24,14 @@ from __future__ import annotations
 __all__ = ["ALGORITHMS", "BSAC_LOSS_ALGORITHMS", "OWN_LOSS_ALGORITHMS", "POLICY_KEY", "check_algorithm", "deployed_as"]
 
 #: The algorithms BSACLoss trains (the same loss, other keys).
-BSAC_LOSS_ALGORITHMS = ("bsac", "sacas", "mapping", "sac")
+BSAC_LOSS_ALGORITHMS = ("bsac", "sacas", "mapping", "sac", "pbsac")
 #: The algorithms with a loss of their own.
 OWN_LOSS_ALGORITHMS = ("adsac", "vdpo")
 #: Every algorithm the recipe trains.
 ALGORITHMS = BSAC_LOSS_ALGORITHMS + OWN_LOSS_ALGORITHMS
 #: The key each algorithm's policy reads at deployment.
 POLICY_KEY = {"bsac": "augmented", "sacas": "augmented", "mapping": "observation", "sac": "observation",
-              "adsac": "augmented", "vdpo": "augmented"}
+              "adsac": "augmented", "vdpo": "augmented", "pbsac": "augmented"}
 
 
 def check_algorithm(algorithm: str, allowed=ALGORITHMS) -> str:

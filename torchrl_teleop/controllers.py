@@ -75,6 +75,7 @@ from torchrl_teleop.transforms.augment_state import augmented_width
 __all__ = [
     "DelayedJacobianController",
     "JacobianLaw",
+    "NominalForecast",
     "PredictiveController",
     "PredictiveMPC",
     "RobotModel",
@@ -259,9 +260,9 @@ def decode_augmented(x: np.ndarray, obs_dim: int, history: int, age_cap: int, n_
 
 def _link_layout(delay):
     """(K, d_a, A) of the augmented state that make_env builds for ``delay``."""
-    from torchrl_teleop.env_factory import DelayConfig
-
-    if not isinstance(delay, DelayConfig):
+    # Read through DelayConfig's attributes, not an isinstance check: env_factory builds the
+    # forecast of predictive BSAC from this module, so this module does not import it.
+    if not all(hasattr(delay, a) for a in ("effective_history", "action_delay", "age_cap", "describe")):
         raise TypeError(f"delay={delay!r} must be a torchrl_teleop.experiment.DelayConfig (the env's link)")
     K = delay.effective_history
     if K < 1:
@@ -418,9 +419,64 @@ class PredictiveController(_ModelController):
     def _decide(self) -> np.ndarray:
         return np.clip(self.law(self.model), self.model.ctrl_low, self.model.ctrl_high)
 
+    def forecast(self, x: np.ndarray) -> np.ndarray:
+        """The predicted states (N, obs_dim) of augmented states ``x`` (N, n_x): the held
+        observation advanced under the commands in flight to the step the new command acts
+        (what :meth:`_act` applies the law to); zeros where nothing has been received yet."""
+        obs, window, age = decode_augmented(x, self.model.obs_dim, self.history, self.age_cap, self.model.n_joints)
+        out = np.zeros((x.shape[0], self.model.obs_dim))
+        for i in range(x.shape[0]):
+            if obs[i].any():
+                self._predict(obs[i], window[i], age[i])
+                out[i] = self.model.observe()
+        return out
+
     def __repr__(self):
         return (f"{type(self).__name__}({self.delay.describe()}, K={self.history}, model={self.model}, "
                 f"law={self.law})")
+
+
+class NominalForecast:
+    """The nominal-model forecast of the robot's state, as a feature of the augmented state:
+    called on x_t (..., n_x), it returns the state (..., obs_dim) that a copy of the nominal
+    robot predicts for the step at which the new command acts, the held observation advanced
+    under the commands in flight (the very prediction :class:`PredictiveController` applies
+    its law to); zeros before the first observation arrives.
+
+    ``AugmentState(forecast=NominalForecast(delay))`` appends it to x_t (and so to the
+    decision states), the input of predictive BSAC (``algorithm="pbsac"``): the actor reads
+    the predictor's own output beside the window it came from, and can learn where the
+    nominal model is wrong. The critic still reads the true state.
+
+    Args:
+        delay: the link's :class:`~torchrl_teleop.experiment.DelayConfig` (the env's); it
+            fixes the layout of x_t and the uplink delay the forecast spans.
+        model: the :class:`RobotModel` simulated (the nominal robot by default).
+
+    Example:
+        >>> import torch
+        >>> from torchrl_teleop.experiment import DelayConfig, make_env
+        >>> from torchrl_teleop.controllers import NominalForecast
+        >>> delay = DelayConfig(delay=4)
+        >>> env = make_env("bsac", delay, num_envs=2, seed=0)
+        >>> x = env.rollout(6)["next", "augmented"]          # (2, 6, 37 + 4 x 3 + 1)
+        >>> f = NominalForecast(delay)
+        >>> f(x).shape, f.width
+        (torch.Size([2, 6, 37]), 37)
+    """
+
+    def __init__(self, delay, model: RobotModel | None = None):
+        self.predictor = PredictiveController(delay, model=model)
+        self.delay = delay
+        self.width = self.predictor.model.obs_dim
+
+    def __call__(self, x: torch.Tensor) -> torch.Tensor:
+        flat = x.detach().reshape(-1, x.shape[-1]).cpu().double().numpy()
+        out = torch.as_tensor(self.predictor.forecast(flat), dtype=x.dtype)
+        return out.reshape(*x.shape[:-1], self.width).to(x.device)
+
+    def __repr__(self):
+        return f"NominalForecast({self.delay.describe()}, model={self.predictor.model})"
 
 
 class PredictiveMPC(PredictiveController):

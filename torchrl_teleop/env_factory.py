@@ -114,9 +114,17 @@ def delay_fields() -> list[tuple[str, object, object]]:
     return [(f.name, hints[f.name], f.default) for f in dataclasses.fields(DelayConfig)]
 
 
-def delay_transforms(algorithm: str, delay: DelayConfig) -> list:
+#: The FreeFloatingEnv keyword arguments the nominal model of predictive BSAC copies
+#: (``controllers.RobotModel``'s): the robot and its physics, never a fault.
+FORECAST_MODEL_KWARGS = ("mode", "frame_skip", "timestep", "integrator")
+
+
+def delay_transforms(algorithm: str, delay: DelayConfig, env_kwargs: dict | None = None) -> list:
     """The delay transforms of ``algorithm``: none for delay-free SAC, the two channels
-    for Mapping, the two channels and the augmented state for BSAC and SACAS."""
+    for Mapping, the two channels and the augmented state for BSAC, SACAS, AD-SAC and
+    VDPO, and for predictive BSAC (``"pbsac"``) the augmented state with the nominal-model
+    forecast appended (:class:`~torchrl_teleop.controllers.NominalForecast`, a model of the
+    FreeFloating robot of ``env_kwargs``: its mode and physics settings)."""
     from torchrl_teleop.transforms import ActionDelay, AugmentState, ObservationDelay
 
     check_algorithm(algorithm)
@@ -127,7 +135,13 @@ def delay_transforms(algorithm: str, delay: DelayConfig) -> list:
         ActionDelay(delay.action_delay, jitter=delay.action_jitter, initial=delay.initial),
     ]
     if POLICY_KEY[algorithm] == "augmented":
-        ts.append(AugmentState(history=delay.history, age_scale=delay.age_scale))
+        forecast = None
+        if algorithm == "pbsac":
+            from torchrl_teleop.controllers import NominalForecast, RobotModel
+
+            kw = {k: v for k, v in (env_kwargs or {}).items() if k in FORECAST_MODEL_KWARGS}
+            forecast = NominalForecast(delay, model=RobotModel(**kw))
+        ts.append(AugmentState(history=delay.history, age_scale=delay.age_scale, forecast=forecast))
     return ts
 
 
@@ -264,8 +278,11 @@ def make_env(
     ``transforms_before`` act between the robot and the link (e.g. joint faults,
     observation noise), ``transforms_after`` on the agent's side.
     """
+    if algorithm == "pbsac" and env_name != "freefloating":
+        raise ValueError(f"algorithm='pbsac' forecasts with a model of the FreeFloating robot; env_name={env_name!r} "
+                         "has none (use algorithm='bsac' there, or env_name='freefloating')")
     base, adapt = base_env(env_name, env_id, num_envs=num_envs, seed=seed, env_kwargs=env_kwargs, device=device)
-    ts = [*adapt, *transforms_before, *delay_transforms(algorithm, delay), *transforms_after]
+    ts = [*adapt, *transforms_before, *delay_transforms(algorithm, delay, env_kwargs), *transforms_after]
     env = TransformedEnv(base, Compose(*ts))
     if seed is not None:
         env.set_seed(seed)

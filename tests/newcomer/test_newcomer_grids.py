@@ -45,6 +45,11 @@ def test_a_fault_randomised_grid_names_its_run_folders():
     assert g["algorithms"] == ["bsac-drf"]
     folders = {c[3].as_posix() for c in gs.cells(Path(g["root"]), g["seeds"], g["scenarios"], g["algorithms"], g["sac"])}
     assert run_dir(compose_config(["+grid=long_delay_drf", "delay=c-64"])).as_posix() in folders
+    g = gs.grid_config("long_delay_pbsac")  # predictive BSAC, fault-randomised
+    assert g["algorithms"] == ["pbsac-dr"] and g["scenarios"][0] == "c-32"
+    folders = {c[3].as_posix() for c in gs.cells(Path(g["root"]), g["seeds"], g["scenarios"], g["algorithms"], g["sac"])}
+    cfg = compose_config(["+grid=long_delay_pbsac", "algorithm=pbsac", "delay=c-32"])  # the sweep sets algorithm
+    assert run_dir(cfg).as_posix() in folders
 
 
 def test_a_task_grid_has_a_folder_level_per_task():

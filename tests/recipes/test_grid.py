@@ -129,7 +129,7 @@ def test_status_estimates_from_the_cells_finished_last(tmp_path, capsys):
         mod.main([*args, "--recent", "0"])
 
 
-@pytest.mark.parametrize("grid", ["fig5", "long_delay", "long_delay_dr", "long_delay_drf", "bpql"])
+@pytest.mark.parametrize("grid", ["fig5", "long_delay", "long_delay_dr", "long_delay_drf", "long_delay_pbsac", "bpql"])
 def test_grids_pin_the_paper_learner(grid):
     """The grids' cells were trained (or, for BPQL's, are compared) with the paper's learner:
     one-step targets, plain critics, learning rate 3e-4, whatever the recipe's defaults are."""

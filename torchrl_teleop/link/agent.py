@@ -221,6 +221,10 @@ def make_controller(spec: str, link) -> _Controller:
 
         p = pretrained.load(spec)
         actor, meta, name = p.actor, p.meta, spec
+    if meta["algorithm"] == "pbsac":
+        raise ValueError(f"policy={spec!r} is a predictive BSAC policy (algorithm 'pbsac'): its input carries the "
+                         "nominal-model forecast, which the live link's state builder does not compute; evaluate it "
+                         "with recipes/evaluate.py or torchrl_teleop.experiment.evaluate")
     actor.eval()
     in_key = POLICY_KEY[meta["algorithm"]]
     K = policy_history(meta)

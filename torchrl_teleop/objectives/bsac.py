@@ -64,7 +64,8 @@ def bsac_keys(algorithm: str) -> dict:
     :class:`BSACLoss._AcceptedKeys`):
 
     - ``"bsac"``: actor on the decision's augmented state, critic on the belief
-      (the defaults).
+      (the defaults); ``"pbsac"`` (predictive BSAC) the same keys, its augmented
+      state carries the nominal-model forecast (the env builds it).
     - ``"sacas"``: actor and critic both on the augmented state.
     - ``"mapping"`` and ``"sac"`` (delay-free): both on ``"observation"``, the
       policy's own ``"action"`` (no applied command), every row valid.
@@ -77,7 +78,7 @@ def bsac_keys(algorithm: str) -> dict:
         >>> bsac_keys("sac")["valid"] is None, bsac_keys("sac")["applied_action"] is None
         (True, True)
     """
-    if algorithm == "bsac":
+    if algorithm in ("bsac", "pbsac"):
         return {f.name: f.default for f in fields(BSACLoss._AcceptedKeys)}
     if algorithm == "sacas":
         keys = bsac_keys("bsac")

@@ -122,6 +122,12 @@ class AugmentState(EnvStatefulTransform):
         out_key, decision_key, decision_next_key, clipped_key (NestedKey,
             optional): names of the written keys.
         reset_key (NestedKey, optional): the env's reset key, if several.
+        forecast (callable, optional): a feature of x_t appended to it, for
+            example :class:`~torchrl_teleop.controllers.NominalForecast` (the
+            nominal-model prediction of the current state, predictive BSAC's
+            input): called on x_t (..., n_x), it returns (..., ``forecast.width``)
+            values, and the written states are ``(x_t, forecast(x_t))``; the
+            decision states carry the forecast of their own step. None: x_t alone.
 
     Examples:
         >>> import torch
@@ -156,6 +162,7 @@ class AugmentState(EnvStatefulTransform):
         decision_next_key="decision_next_augmented",
         clipped_key="augmented_age_clipped",
         reset_key=None,
+        forecast=None,
     ):
         if history is not None:
             history = check_int("history", history)
@@ -175,6 +182,13 @@ class AugmentState(EnvStatefulTransform):
         self.decision_key = unravel_key(decision_key)
         self.decision_next_key = unravel_key(decision_next_key)
         self.clipped_key = unravel_key(clipped_key)
+        if forecast is not None:
+            width = getattr(forecast, "width", None)
+            if not callable(forecast) or isinstance(width, bool) or not isinstance(width, int) or width < 1:
+                raise TypeError(f"forecast={forecast!r} must be None or a callable with an integer attribute width "
+                                ">= 1 (e.g. torchrl_teleop.controllers.NominalForecast(delay))")
+        self.forecast = forecast
+        self._n_f = 0 if forecast is None else forecast.width
         self._resolved = False
         self._make_state()
 
@@ -297,6 +311,13 @@ class AugmentState(EnvStatefulTransform):
             device = b["xring"].device
             clipped = torch.zeros((*B, 1), dtype=torch.bool, device=device)
             parts.append(torch.zeros((*B, 1), dtype=dtype, device=device))
+        if self.forecast is not None:
+            x = torch.cat(parts, -1)
+            x = torch.cat([x, self.forecast(x).to(dtype)], -1)
+            if out is None:
+                return x, clipped
+            out.copy_(x)
+            return out, clipped
         if out is None:
             return torch.cat(parts, -1), clipped
         torch.cat(parts, -1, out=out)
@@ -312,7 +333,7 @@ class AugmentState(EnvStatefulTransform):
         )
         R = self.max_lag + 2
         # (R, *B, n_x): a slot is contiguous, so x is built in place.
-        st.set_buffer("xring", torch.zeros((R, *B, self._n_x), dtype=self._dtype, device=device))
+        st.set_buffer("xring", torch.zeros((R, *B, self._n_x + self._n_f), dtype=self._dtype, device=device))
         A = self.age_cap
         scale = A + 1 if self.age_scale == "link" else self._history + 1
         st.set_buffer("age_table", torch.arange(A + 2, dtype=self._dtype, device=device).div_(scale))
@@ -454,11 +475,12 @@ class AugmentState(EnvStatefulTransform):
         self._n_x = augmented_width(n, self._history, n_act)
         for key in (self.out_key, self.decision_key, self.decision_next_key):
             observation_spec[key] = Unbounded(
-                shape=(*batch_shape, self._n_x), dtype=dtype, device=device
+                shape=(*batch_shape, self._n_x + self._n_f), dtype=dtype, device=device
             )
         observation_spec[self.clipped_key] = bool_spec(batch_shape, device)
         return observation_spec
 
     def __repr__(self) -> str:
         history = self._history if self._resolved else self._history_arg
-        return f"{type(self).__name__}(history={history})"
+        forecast = "" if self.forecast is None else f", forecast={self.forecast!r}"
+        return f"{type(self).__name__}(history={history}{forecast})"
