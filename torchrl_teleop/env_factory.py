@@ -139,6 +139,10 @@ def delay_transforms(algorithm: str, delay: DelayConfig, env_kwargs: dict | None
         if algorithm == "pbsac":
             from torchrl_teleop.controllers import NominalForecast, RobotModel
 
+            if delay.age_scale != "link":  # the forecast reads the age as the predictor does: over A + 1
+                raise ValueError(f"algorithm='pbsac' needs the delay's age_scale='link' (its forecast decodes the age "
+                                 f"over A + 1), got age_scale={delay.age_scale!r}")
+
             kw = {k: v for k, v in (env_kwargs or {}).items() if k in FORECAST_MODEL_KWARGS}
             forecast = NominalForecast(delay, model=RobotModel(**kw))
         ts.append(AugmentState(history=delay.history, age_scale=delay.age_scale, forecast=forecast))

@@ -61,3 +61,5 @@ def test_nominal_forecast_shapes_and_bad_uses():
         AugmentState(forecast=lambda x: x)
     with pytest.raises(ValueError, match="algorithm='pbsac' forecasts with a model of the FreeFloating robot"):
         make_env("pbsac", delay, env_name="gym", env_id="Pendulum-v1")
+    with pytest.raises(ValueError, match="age_scale='link'"):
+        make_env("pbsac", DelayConfig(delay=4, age_scale="history"))
