@@ -467,7 +467,6 @@ class NominalForecast:
 
     def __init__(self, delay, model: RobotModel | None = None):
         self.predictor = PredictiveController(delay, model=model)
-        self.delay = delay
         self.width = self.predictor.model.obs_dim
 
     def __call__(self, x: torch.Tensor) -> torch.Tensor:
@@ -476,7 +475,7 @@ class NominalForecast:
         return out.reshape(*x.shape[:-1], self.width).to(x.device)
 
     def __repr__(self):
-        return f"NominalForecast({self.delay.describe()}, model={self.predictor.model})"
+        return f"NominalForecast({self.predictor.delay.describe()}, model={self.predictor.model})"
 
 
 class PredictiveMPC(PredictiveController):
