@@ -452,7 +452,24 @@ def mean_success(curve: list[tuple[int, float]], upto: int = AUC_UPTO) -> Option
     return sum(window) / len(window)
 
 
-def curves_markdown(curves: dict, upto: int = AUC_UPTO) -> str:
+def curves_missing(rows: list[dict], curves: dict) -> list[tuple[str, str, int]]:
+    """(scenario, contender, seed) of every learned policy evaluated in ``rows`` whose cell has
+    no learning curve in ``curves`` (its folder or ``metrics.csv`` is not on disk, e.g. a cell
+    evaluated on another machine and not committed): the report names them rather than drop them
+    from the sample-efficiency table without a word. A delay-free SAC deployed on a link has
+    its curve under ``none/``."""
+    have = {(scen, alg, seed) for (scen, alg), runs in curves.items() for seed, _ in runs}
+    missing = set()
+    for r in rows:
+        if r["policy_seed"] == "":
+            continue
+        scen = CEILING[0] if r["contender"] == CEILING[1] else r["scenario"]
+        if (scen, r["contender"], r["policy_seed"]) not in have:
+            missing.add((scen, r["contender"], r["policy_seed"]))
+    return sorted(missing, key=lambda m: (list(SCENARIOS).index(m[0]) if m[0] in SCENARIOS else len(SCENARIOS), m[1], m[2]))
+
+
+def curves_markdown(curves: dict, upto: int = AUC_UPTO, missing=()) -> str:
     if not curves:
         return ""
     algs = _curve_algorithms(curves)
@@ -481,6 +498,9 @@ def curves_markdown(curves: dict, upto: int = AUC_UPTO) -> str:
                      + " / ".join(k(steps_to(c, 0.95)) for _, c in runs) + " | "
                      + auc(runs) + " | "
                      + " / ".join(f"{c[-1][1]:.2f}" for _, c in runs) + " |")
+    if missing:
+        L += ["", "Evaluated above, with no training curve on disk (the cell's folder or `metrics.csv` is missing): "
+              + ", ".join(f"{scen} {alg} s{seed}" for scen, alg, seed in missing) + "."]
     L.append("")
     return "\n".join(L)
 
@@ -529,7 +549,7 @@ def report(args) -> None:
             "date": max((m.get("date", "") for m in metas), default=""), "gains": metas[0]["gains"] if metas else ""}
     curves = learning_curves(Path(args.policies) if args.policies else out)
     atomic_write_bytes(out / "long_delay.md", (to_markdown(rows, meta) + targets_markdown(rows)
-                                               + curves_markdown(curves)).encode())
+                                               + curves_markdown(curves, missing=curves_missing(rows, curves))).encode())
     atomic_write_bytes(out / "long_delay.png", to_png(rows))
     print(f"wrote {out / 'long_delay.md'} and {out / 'long_delay.png'} from {len(rows)} rows")
     if curves:

@@ -148,6 +148,19 @@ def test_learning_curves_steps_to_and_report(tmp_path):
     ld.write_rows(out / "evaluation.csv", [row])
     ld.main(["report", "--out", str(out), "--policies", str(root)])
     assert "| c-64 | bsac | 0, 1 |" in (out / "long_delay.md").read_text()
+    assert "no training curve on disk" not in (out / "long_delay.md").read_text()
+    # a learned policy evaluated but whose cell is not on disk is named, not silently dropped;
+    # delay-free SAC deployed on a link has its curve under none/
+    learned = [row | {"contender": a, "policy_seed": s, "scenario": sc}
+               for sc, a, s in [("c-64", "bsac", 1), ("c-64", "vdpo", 0), ("c-64", "vdpo", 2), ("c-32", "pbsac", 0),
+                                ("c-64", "sac", 0)]]
+    assert ld.curves_missing(learned, curves) == [("none", "sac", 0), ("c-32", "pbsac", 0), ("c-64", "vdpo", 2)]
+    _metrics_cell(root, "none", "sac-s0", [(10000, 0.5)])
+    assert ld.curves_missing(learned, ld.learning_curves(root)) == [("c-32", "pbsac", 0), ("c-64", "vdpo", 2)]
+    ld.write_rows(out / "evaluation_learned.csv", learned)
+    ld.main(["report", "--out", str(out), "--policies", str(root)])
+    assert ("no training curve on disk (the cell's folder or `metrics.csv` is missing): c-32 pbsac s0, c-64 vdpo s2."
+            in (out / "long_delay.md").read_text())
     assert (out / "long_delay_curves.png").read_bytes()[:4] == b"\x89PNG"
 
 
