@@ -548,8 +548,9 @@ def report(args) -> None:
     meta = {"command": " ; ".join(m["command"] for m in metas), "commit": ", ".join(dict.fromkeys(m["commit"] for m in metas)),
             "date": max((m.get("date", "") for m in metas), default=""), "gains": metas[0]["gains"] if metas else ""}
     curves = learning_curves(Path(args.policies) if args.policies else out)
-    atomic_write_bytes(out / "long_delay.md", (to_markdown(rows, meta) + targets_markdown(rows)
-                                               + curves_markdown(curves, missing=curves_missing(rows, curves))).encode())
+    sections = [to_markdown(rows, meta), targets_markdown(rows), curves_markdown(curves, missing=curves_missing(rows, curves))]
+    # each section ends on its last line: one blank line between them, so a table never runs into a heading
+    atomic_write_bytes(out / "long_delay.md", "\n".join(s for s in sections if s).encode())
     atomic_write_bytes(out / "long_delay.png", to_png(rows))
     print(f"wrote {out / 'long_delay.md'} and {out / 'long_delay.png'} from {len(rows)} rows")
     if curves:
