@@ -3,6 +3,7 @@
     python recipes/grid_status.py                    # the Fig. 5 grid (recipes/grid/fig5.yaml) under results/grid
     python recipes/grid_status.py --grid long_delay  # another grid config: its cells, budget and root
     git add -f $(python recipes/grid_status.py --finished)   # commit the finished cells' files
+    git add -f $(python recipes/grid_status.py --grid long_delay --all-finished)  # ... of every grid under that root
     python recipes/grid_status.py --root /tmp/g --seeds 0 --scenarios c-2 r-2 --algorithms bsac sac
 
 The cells (seeds, scenarios, algorithms), the budget, the root and the number of trainings
@@ -92,6 +93,20 @@ def cells(root: Path, seeds, scenarios, algorithms, sac: bool = True):
     return out
 
 
+def all_finished(root: Path) -> list[Path]:
+    """The files to commit (:data:`COMMIT_FILES`) of every finished cell under ``root``, whatever
+    grid or command trained it: each folder ``<name>-s<seed>`` that holds an ``eval.json``, at any
+    depth (``<scenario>/`` or, for a Gymnasium task, ``<env id>/<scenario>/``). A cell trained
+    outside its grid's algorithms (``+grid=long_delay algorithm=pbsac``) or by another grid that
+    shares the root (``long_delay_pbsac``) is listed too, which ``--finished`` would miss."""
+    out = []
+    for ev in sorted(Path(root).rglob("eval.json")):
+        name, _, seed = ev.parent.name.rpartition("-s")
+        if name and seed.isdigit():
+            out += [ev.parent / f for f in COMMIT_FILES if (ev.parent / f).is_file()]
+    return out
+
+
 def status(root: Path, seeds, scenarios, algorithms, total_frames: int = 70_000, parallel: int = 2,
            recent: int = 6, sac: bool = True) -> dict:
     rows, walls = [], []
@@ -126,10 +141,16 @@ def main(argv=None):
     p.add_argument("--parallel", type=int, help="trainings side by side (default: the grid's launcher n_jobs)")
     p.add_argument("--recent", type=int, default=6, help="estimate from the last N finished cells")
     p.add_argument("--finished", action="store_true", help="print the finished cells' files to commit, nothing else")
+    p.add_argument("--all-finished", action="store_true",
+                   help="print the files to commit of every finished cell under the root, of whatever grid, nothing else")
     args = p.parse_args(argv)
     if args.recent < 1:
         raise SystemExit(f"--recent must be >= 1, got {args.recent}")
     g = grid_config(args.grid)
+    if args.all_finished:
+        files = all_finished(Path(args.root or g["root"]))
+        print("\n".join(str(f) for f in files))
+        return files
     algorithms, sac = g["algorithms"], g["sac"]
     if args.algorithms is not None:
         algorithms = [a for a in args.algorithms if a != "sac"]

@@ -111,6 +111,33 @@ def test_status_lists_cells_in_grid_order_and_the_files_to_commit(tmp_path, caps
     assert not any(f.endswith("checkpoint.pt") for f in files)
 
 
+def test_all_finished_lists_every_finished_cell_under_the_root_whatever_its_grid(tmp_path, capsys):
+    mod = _status()
+    root = tmp_path / "long_delay"
+
+    def cell(rel, *files):
+        d = root / rel
+        d.mkdir(parents=True)
+        for f in files:
+            (d / f).write_bytes(b"{}" if f == "eval.json" else b"x")
+    cell("c-32/bsac-s0", "eval.json", "policy.pt", "metrics.csv", "checkpoint.pt")  # in the long_delay grid
+    cell("c-32/pbsac-s0", "eval.json", "policy.pt", "config.yaml")  # trained outside the grid's algorithms
+    cell("c-32/pbsac-dr-s1", "eval.json", "train_metrics.csv")  # another grid sharing the root
+    cell("HalfCheetah-v5/d9-o5-jo0-ja0/sacas-s0", "eval.json", "policy.pt")  # a task level above the link
+    cell("c-64/vdpo-s0", "policy.pt", "checkpoint.pt")  # still training: no eval.json
+    cell("c-32/plots", "eval.json")  # not a cell folder
+    files = mod.main(["--grid", "long_delay", "--root", str(root), "--all-finished"])
+    assert capsys.readouterr().out.split() == [str(f) for f in files]
+    assert sorted(str(f.relative_to(root)) for f in files) == [
+        "HalfCheetah-v5/d9-o5-jo0-ja0/sacas-s0/eval.json", "HalfCheetah-v5/d9-o5-jo0-ja0/sacas-s0/policy.pt",
+        "c-32/bsac-s0/eval.json", "c-32/bsac-s0/metrics.csv", "c-32/bsac-s0/policy.pt",
+        "c-32/pbsac-dr-s1/eval.json", "c-32/pbsac-dr-s1/train_metrics.csv",
+        "c-32/pbsac-s0/config.yaml", "c-32/pbsac-s0/eval.json", "c-32/pbsac-s0/policy.pt"]
+    # the grid's own listing misses the cells it did not sweep
+    mod.main(["--grid", "long_delay", "--root", str(root), "--finished"])
+    assert not any("pbsac" in f for f in capsys.readouterr().out.split())
+
+
 def test_status_estimates_from_the_cells_finished_last(tmp_path, capsys):
     mod = _status()
     root = tmp_path / "grid"
