@@ -57,6 +57,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from evaluate_classical import Timed, make_controller  # noqa: E402
 from plot_run import read_run  # noqa: E402
+from run_folder import cell_name  # noqa: E402
 from utils import git_commit  # noqa: E402
 
 from torchrl_teleop.algorithms import deployed_as  # noqa: E402
@@ -110,9 +111,9 @@ def finished_cells(root: Path, scenario: str) -> list[tuple[str, int, Path]]:
     ``scenario`` under ``root``."""
     out = []
     for cell in sorted((root / scenario).glob("*-s*")):
-        alg, _, seed = cell.name.rpartition("-s")
-        if seed.isdigit() and (cell / "eval.json").is_file():
-            out.append((alg, int(seed), cell))
+        name = cell_name(cell)
+        if name and (cell / "eval.json").is_file():
+            out.append((*name, cell))
     return out
 
 

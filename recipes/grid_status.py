@@ -28,7 +28,7 @@ from omegaconf import OmegaConf
 
 # the recipes' own modules (run_folder, train_config, utils) sit beside this file
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from run_folder import folder_state, read_json
+from run_folder import cell_name, folder_state, read_json
 from train_config import fault_label
 
 from torchrl_teleop.scenarios import link_name
@@ -101,8 +101,7 @@ def all_finished(root: Path) -> list[Path]:
     shares the root (``long_delay_pbsac``) is listed too, which ``--finished`` would miss."""
     out = []
     for ev in sorted(Path(root).rglob("eval.json")):
-        name, _, seed = ev.parent.name.rpartition("-s")
-        if name and seed.isdigit():
+        if cell_name(ev.parent):
             out += [ev.parent / f for f in COMMIT_FILES if (ev.parent / f).is_file()]
     return out
 

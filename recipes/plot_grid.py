@@ -29,7 +29,7 @@ import numpy as np
 import sys
 
 from torchrl_teleop.experiment import atomic_write_bytes, figure_png
-from run_folder import read_json
+from run_folder import cell_name, read_json
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from grid_status import grid_config  # noqa: E402  (the grid config reader, beside this script)
@@ -54,13 +54,16 @@ def load_cells(root: Path) -> list[dict]:
     cells = []
     for ev_path in sorted(root.glob("*/*/eval.json")):
         d = ev_path.parent
+        name = cell_name(d)
+        if name is None:  # not an <algorithm>-s<seed> cell folder
+            continue
+        algo, seed = name
         ev = read_json(ev_path)
-        algo, _, seed = d.name.rpartition("-s")
         curve = []
         if (d / "metrics.csv").exists():
             with open(d / "metrics.csv", newline="") as f:
                 curve = [(int(float(r["frames"])), float(r["eval_return"]), float(r["eval_success"])) for r in csv.DictReader(f)]
-        cells.append({"scenario": d.parent.name, "algorithm": algo, "seed": int(seed), "success": ev["success_rate"],
+        cells.append({"scenario": d.parent.name, "algorithm": algo, "seed": seed, "success": ev["success_rate"],
                       "steps": ev["steps_mean"], "return": ev["return_mean"], "frames": ev["frames"],
                       "wall_s": ev.get("wall_s"), "imported": "imported_from" in ev, "curve": curve,
                       "episodes": ev.get("episodes"), "eval_seed": ev.get("seed")})

@@ -38,6 +38,18 @@ MAX_JSON_BYTES = 16 << 20
 _SNAPSHOT = re.compile(r"policy_(\d{1,12})\.pt")
 
 
+def cell_name(path) -> tuple[str, int] | None:
+    """``(algorithm, seed)`` of a grid cell folder named ``<algorithm>-s<seed>`` (``bsac-dr-s1``:
+    ``("bsac-dr", 1)``); None for a folder of another name.
+
+    Example:
+        >>> cell_name("results/long_delay/c-32/bsac-dr-s1"), cell_name("results/long_delay/c-32/plots")
+        (('bsac-dr', 1), None)
+    """
+    algorithm, _, seed = Path(path).name.rpartition("-s")
+    return (algorithm, int(seed)) if algorithm and seed.isdigit() else None
+
+
 def folder_state(path) -> tuple[str, int]:
     """``("done" | "partial" | "empty", frames)`` of a run folder."""
     path = Path(path)
