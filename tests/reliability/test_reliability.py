@@ -41,17 +41,25 @@ def _check_consistent(out: Path, total: int):
 
 @pytest.mark.slow
 def test_kill_at_a_random_moment_then_resume(tmp_path):
-    out = tmp_path / "run"
     total = 600
-    args = [sys.executable, str(RECIPE), *SMALL, f"collector.total_frames={total}", f"run.out_dir={out}"]
-    p = subprocess.Popen(args, cwd=tmp_path, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.time() + 300
-    while not (out / "checkpoint.pt").exists() and time.time() < deadline and p.poll() is None:
-        time.sleep(0.2)
-    time.sleep(random.Random(0).uniform(0.0, 3.0))
-    p.send_signal(signal.SIGKILL)
-    p.wait()
-    assert not (out / "eval.json").exists(), "the run finished before the kill; lengthen it"
+    rng = random.Random(0)
+    # The kill lands 0-3 s after the first checkpoint. On a fast machine the run can finish inside
+    # that window; that is no failure of resuming, so try again in a fresh folder with half the
+    # longest wait, down to a kill as soon as the first checkpoint exists.
+    for attempt, longest in enumerate((3.0, 1.5, 0.75, 0.0)):
+        out = tmp_path / f"run{attempt}"
+        args = [sys.executable, str(RECIPE), *SMALL, f"collector.total_frames={total}", f"run.out_dir={out}"]
+        p = subprocess.Popen(args, cwd=tmp_path, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        deadline = time.time() + 300
+        while not (out / "checkpoint.pt").exists() and time.time() < deadline and p.poll() is None:
+            time.sleep(0.05)
+        assert (out / "checkpoint.pt").exists(), "the run wrote no checkpoint"
+        time.sleep(rng.uniform(0.0, longest))
+        p.send_signal(signal.SIGKILL)
+        p.wait()
+        if not (out / "eval.json").exists():
+            break
+    assert not (out / "eval.json").exists(), "the run finished before every kill; lengthen it"
     r = subprocess.run([sys.executable, str(RECIPE), f"run.resume={out}"], cwd=tmp_path, env=ENV, capture_output=True,
                        text=True, timeout=600)
     assert r.returncode == 0, r.stderr[-2000:]
