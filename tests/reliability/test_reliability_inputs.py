@@ -3,7 +3,6 @@ refused with one ValueError naming the file (before anything large is built); ba
 wrapper and mask arguments name the argument and the allowed values."""
 
 import os
-import time
 
 import numpy as np
 import pytest
@@ -130,16 +129,24 @@ ALIASES = "\n".join(["a0: &a0 [x, x, x, x, x, x, x, x, x]"]
 
 
 @pytest.mark.parametrize("text", [ALIASES, "algorithm: &alg bsac\nseed: 0\nrun: {out_dir: *alg}\n"])
-def test_yaml_aliases_in_a_run_config_are_refused_before_expansion(tmp_path, text):
+def test_yaml_aliases_in_a_run_config_are_refused_before_expansion(tmp_path, text, monkeypatch):
     """Nested aliases expand exponentially (a 1 kB file, 9^7 nodes: minutes); they are
-    refused from the token stream, before any expansion or schema check."""
+    refused from the token stream, before any expansion or schema check: the YAML is never
+    composed (any composition, yaml's or OmegaConf's, fails this test)."""
+    import yaml
+    from omegaconf import OmegaConf
     from train_config import load_run_config
 
+    def composed(*a, **k):
+        raise AssertionError("the YAML was composed before its aliases were refused")
+
+    monkeypatch.setattr(yaml, "compose", composed)
+    monkeypatch.setattr(yaml, "load", composed)
+    monkeypatch.setattr(yaml, "safe_load", composed)
+    monkeypatch.setattr(OmegaConf, "create", composed)
     (tmp_path / "config.yaml").write_text(text)
-    t = time.time()
     with pytest.raises(ValueError, match=r"config.yaml uses YAML anchors or aliases"):
         load_run_config(tmp_path)
-    assert time.time() - t < 1.0
 
 
 def test_an_oversized_or_far_linked_run_config_is_refused(tmp_path):
