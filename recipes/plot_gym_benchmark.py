@@ -3,13 +3,17 @@ beside BPQL's published ones, a table at 50k/100k/150k/200k env steps, and the i
 
     python recipes/plot_gym_benchmark.py                      # results/gym_benchmark -> runs/plots/gym_benchmark/gym_benchmark.{md,png,csv}
     python recipes/plot_gym_benchmark.py --out results/gym_benchmark       # the committed tables
+    python recipes/plot_gym_benchmark.py --out results/gym_benchmark \
+        --arm "orthogonal init=results/gym_benchmark_orthogonal"            # another root's cells beside them
 
 Reads the cells of ``recipes/grid/bpql.yaml`` under ``--cells``
 (``<env id>/d9-o5-jo0-ja0/<algorithm>-s<seed>/metrics.csv``: the mean return of 10
 deterministic episodes every 5k env steps), partial ones included (the table says how many
 seeds reach each step), and BPQL's curves from ``bpql_reference.json``
 (``recipes/bpql_reference.py``: read off their figure's pixels). Curves: mean over seeds with
-the min-max band; BPQL's are dashed.
+the min-max band; BPQL's are dashed. Each ``--arm LABEL=FOLDER`` adds the cells of another
+root (the same grid with one setting changed, such as ``network.init=orthogonal``) as series
+named "<algorithm>, LABEL", with their own rows and target lines.
 """
 
 from __future__ import annotations
@@ -49,13 +53,27 @@ def at(c: dict[int, dict[int, float]], step: int) -> list[float]:
     return [v[step] for v in c.values() if step in v]
 
 
-def targets(data: dict, ref: dict) -> list[str]:
+def parse_arm(text: str, root: Path = Path(".")) -> tuple[str, Path]:
+    """``"LABEL=FOLDER"`` -> (label, folder); the folder must exist."""
+    label, sep, folder = text.partition("=")
+    label, folder = label.strip(), folder.strip()
+    if not sep or not label or not folder:
+        raise SystemExit(f"--arm: expected LABEL=FOLDER (for example 'orthogonal init=results/gym_benchmark_orthogonal'), "
+                         f"got {text!r}")
+    path = root / folder
+    if not path.is_dir():
+        raise SystemExit(f"--arm {text!r}: {path} is not a folder")
+    return label, path
+
+
+def targets(data: dict, ref: dict, suffix: str = "") -> list[str]:
+    """The issue's target lines from ``{env: {algorithm: curves}}``; ``suffix`` names the arm."""
     lines = []
     ip = data.get("InvertedPendulum-v5", {}).get("bsac", {})
     if ip:
         by100 = {s: max((r for f, r in v.items() if f <= 100_000), default=None) for s, v in ip.items()}
         ok = len(by100) == len(SEEDS) and all(r is not None and r >= 950 for r in by100.values())
-        lines.append(f"- InvertedPendulum, BSAC >= 950 by 100k in every seed (the best periodic evaluation up to "
+        lines.append(f"- InvertedPendulum, BSAC{suffix} >= 950 by 100k in every seed (the best periodic evaluation up to "
                      f"100k): {', '.join(f's{s}: {r:.0f}' for s, r in by100.items() if r is not None)} -> "
                      f"{'met' if ok else 'not met' if len(by100) == len(SEEDS) else 'not all seeds yet'}")
     hc = data.get("HalfCheetah-v5", {})
@@ -74,7 +92,7 @@ def targets(data: dict, ref: dict) -> list[str]:
                 above = f"not measured yet (no SACAS run at 200k for seed {', '.join(map(str, missing))})"
             else:
                 above = "yes"
-            lines.append(f"- HalfCheetah at 200k: BSAC {mean:.0f} (mean of {len(done)} seeds) against BPQL's "
+            lines.append(f"- HalfCheetah at 200k: BSAC{suffix} {mean:.0f} (mean of {len(done)} seeds) against BPQL's "
                          f"{bpql:.0f}: {'within' if within else 'not within'} 25%; above SACAS in every seed: "
                          f"{above}")
     return lines
@@ -87,11 +105,23 @@ def main(argv=None) -> dict:
     p.add_argument("--reference", type=Path, default=ROOT / "results" / "gym_benchmark" / "bpql_reference.json",
                    help="BPQL's curves (recipes/bpql_reference.py)")
     p.add_argument("--out", type=Path, default=Path("runs") / "plots" / "gym_benchmark", help="output folder")
+    p.add_argument("--arm", action="append", default=[], metavar="LABEL=FOLDER",
+                   help="another root's cells drawn and tabled beside --cells' as '<algorithm>, LABEL' (repeatable)")
     args = p.parse_args(argv)
     out = args.out
     ref = json.loads(args.reference.read_text())["envs"]
-    data = {e: {a: curves(args.cells, e, a) for a in ALGORITHMS} for e in ENVS}
-    data = {e: {a: c for a, c in d.items() if c} for e, d in data.items()}
+    arms = [("", args.cells)] + [parse_arm(a) for a in args.arm]
+    labels = [a for a, _ in arms]
+    if len(set(labels)) != len(labels):
+        raise SystemExit(f"--arm: each label once, got {labels[1:]}")
+    # {arm label: {env: {algorithm: curves}}}, cells that exist only
+    by_arm = {arm: {e: {a: c for a in ALGORITHMS if (c := curves(root, e, a))} for e in ENVS} for arm, root in arms}
+    data = by_arm[""]
+
+    def series(env_id):
+        for arm, d in by_arm.items():
+            for alg, c in d[env_id].items():
+                yield (LABEL[alg] if not arm else f"{LABEL[alg].split(' (')[0]}, {arm}"), alg, arm, c
 
     import matplotlib
 
@@ -102,16 +132,17 @@ def main(argv=None) -> dict:
 
     fig, axes = plt.subplots(1, len(ENVS), figsize=(6 * len(ENVS), 4.2))
     for ax, env_id in zip(np.atleast_1d(axes), ENVS):
-        for i, (alg, c) in enumerate(data[env_id].items()):
+        n = 0
+        for n, (name, alg, _, c) in enumerate(series(env_id), start=1):
             steps = sorted({f for v in c.values() for f in v})
             vals = [at(c, f) for f in steps]
             mean = [np.mean(v) for v in vals]
-            ax.plot(steps, mean, color=f"C{i}", label=f"{LABEL[alg]} ({len(c)} seeds)")
-            ax.fill_between(steps, [min(v) for v in vals], [max(v) for v in vals], color=f"C{i}", alpha=0.2)
+            ax.plot(steps, mean, color=f"C{n - 1}", label=f"{name} ({len(c)} seeds)")
+            ax.fill_between(steps, [min(v) for v in vals], [max(v) for v in vals], color=f"C{n - 1}", alpha=0.2)
         for j, (name, vals) in enumerate(ref[env_id]["curves"].items()):
             pts = sorted((int(k), v) for k, v in vals.items() if v is not None)
             if pts:
-                ax.plot(*zip(*pts), "--", color=f"C{j + 3}", label=f"{REF_LABEL[name]} (BPQL's plot)")
+                ax.plot(*zip(*pts), "--", color=f"C{max(n, 3) + j}", label=f"{REF_LABEL[name]} (BPQL's plot)")
         ax.set_title(f"{env_id}, total delay 9 (d_o 5, d_a 4)")
         ax.set_xlabel("env steps")
         ax.set_ylabel("mean return (10 episodes)")
@@ -125,21 +156,22 @@ def main(argv=None) -> dict:
     rows, md = [], ["| env | algorithm | " + " | ".join(f"{s // 1000}k" for s in ENVS["HalfCheetah-v5"]) + " |",
                     "| --- | --- |" + " --- |" * len(ENVS["HalfCheetah-v5"])]
     for env_id, steps in ENVS.items():
-        for alg, c in data[env_id].items():
+        for name, alg, arm, c in series(env_id):
             cells = []
             for s in ENVS["HalfCheetah-v5"]:
                 v = at(c, s) if s in steps else []
                 cells.append("-" if not v else f"{np.mean(v):.0f} ({min(v):.0f}-{max(v):.0f}, {len(v)} seeds)")
                 rows.append({"env": env_id, "algorithm": alg, "step": s, "mean": np.mean(v) if v else "",
-                             "min": min(v) if v else "", "max": max(v) if v else "", "seeds": len(v)})
-            md.append(f"| {env_id} | {LABEL[alg]} | " + " | ".join(cells) + " |")
+                             "min": min(v) if v else "", "max": max(v) if v else "", "seeds": len(v), "arm": arm})
+            md.append(f"| {env_id} | {name} | " + " | ".join(cells) + " |")
         for name, vals in ref[env_id]["curves"].items():
             cells = [("-" if s not in steps or vals.get(str(s)) is None else f"{vals[str(s)]:.0f}")
                      for s in ENVS["HalfCheetah-v5"]]
             md.append(f"| {env_id} | {REF_LABEL[name]}, BPQL's plot | " + " | ".join(cells) + " |")
-    md += ["", "Targets:", *(targets(data, ref) or ["- no cell trained yet"])]
+    lines = [t for arm, d in by_arm.items() for t in targets(d, ref, f" ({arm})" if arm else "")]
+    md += ["", "Targets:", *(lines or ["- no cell trained yet"])]
     buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=["env", "algorithm", "step", "mean", "min", "max", "seeds"])
+    w = csv.DictWriter(buf, fieldnames=["env", "algorithm", "step", "mean", "min", "max", "seeds", "arm"])
     w.writeheader()
     w.writerows(rows)
     atomic_write_bytes(out / "gym_benchmark.csv", buf.getvalue().encode())

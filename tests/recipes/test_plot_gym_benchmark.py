@@ -46,3 +46,31 @@ def test_sacas_target_is_not_decided_by_a_missing_run(tmp_path):
     assert "above SACAS in every seed: not measured yet (no SACAS run at 200k for seed 0, 1)" in md
     _cell(tmp_path, "HalfCheetah-v5", "sacas", 1, {200000: 2500})  # one seed measured and below: no
     assert "above SACAS in every seed: no" in "\n".join(plot.main(args)["markdown"])
+
+
+def test_an_arm_adds_its_own_series_rows_and_targets(tmp_path):
+    ref = {"envs": {"InvertedPendulum-v5": {"curves": {"BPQL": {"100000": 1005.0}}},
+                    "HalfCheetah-v5": {"curves": {"BPQL": {"200000": 3472.0}}}}}
+    (tmp_path / "ref.json").write_text(json.dumps(ref))
+    main, ortho = tmp_path / "main", tmp_path / "ortho"
+    _cell(main, "HalfCheetah-v5", "bsac", 0, {200000: 2000})
+    _cell(ortho, "HalfCheetah-v5", "bsac", 0, {200000: 3500})
+    _cell(ortho, "HalfCheetah-v5", "bsac", 1, {200000: 4500})
+    plot = load_recipe("plot_gym_benchmark")
+    out = tmp_path / "out"
+    args = ["--cells", str(main), "--reference", str(tmp_path / "ref.json"), "--out", str(out)]
+    md = "\n".join(plot.main([*args, "--arm", f"orthogonal init={ortho}"])["markdown"])
+    assert "| HalfCheetah-v5 | BSAC | - | - | - | 2000 (2000-2000, 1 seeds) |" in md
+    assert "| HalfCheetah-v5 | BSAC, orthogonal init | - | - | - | 4000 (3500-4500, 2 seeds) |" in md
+    # each arm's target from its own cells: the default misses 25%, the arm is within it
+    assert "BSAC 2000 (mean of 1 seeds) against BPQL's 3472: not within 25%" in md
+    assert "BSAC (orthogonal init) 4000 (mean of 2 seeds) against BPQL's 3472: within 25%" in md
+    rows = (out / "gym_benchmark.csv").read_text().splitlines()
+    assert rows[0] == "env,algorithm,step,mean,min,max,seeds,arm"
+    assert any(r.startswith("HalfCheetah-v5,bsac,200000,4000") and r.endswith(",orthogonal init") for r in rows)
+    import pytest
+
+    with pytest.raises(SystemExit, match="--arm: expected LABEL=FOLDER"):
+        plot.main([*args, "--arm", str(ortho)])
+    with pytest.raises(SystemExit, match="is not a folder"):
+        plot.main([*args, "--arm", f"x={tmp_path / 'nowhere'}"])
