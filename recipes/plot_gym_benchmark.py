@@ -53,14 +53,14 @@ def at(c: dict[int, dict[int, float]], step: int) -> list[float]:
     return [v[step] for v in c.values() if step in v]
 
 
-def parse_arm(text: str, root: Path = Path(".")) -> tuple[str, Path]:
+def parse_arm(text: str) -> tuple[str, Path]:
     """``"LABEL=FOLDER"`` -> (label, folder); the folder must exist."""
     label, sep, folder = text.partition("=")
     label, folder = label.strip(), folder.strip()
     if not sep or not label or not folder:
         raise SystemExit(f"--arm: expected LABEL=FOLDER (for example 'orthogonal init=results/gym_benchmark_orthogonal'), "
                          f"got {text!r}")
-    path = root / folder
+    path = Path(folder)
     if not path.is_dir():
         raise SystemExit(f"--arm {text!r}: {path} is not a folder")
     return label, path
@@ -132,17 +132,17 @@ def main(argv=None) -> dict:
 
     fig, axes = plt.subplots(1, len(ENVS), figsize=(6 * len(ENVS), 4.2))
     for ax, env_id in zip(np.atleast_1d(axes), ENVS):
-        n = 0
-        for n, (name, alg, _, c) in enumerate(series(env_id), start=1):
+        ours = list(series(env_id))
+        for i, (name, alg, _, c) in enumerate(ours):
             steps = sorted({f for v in c.values() for f in v})
             vals = [at(c, f) for f in steps]
             mean = [np.mean(v) for v in vals]
-            ax.plot(steps, mean, color=f"C{n - 1}", label=f"{name} ({len(c)} seeds)")
-            ax.fill_between(steps, [min(v) for v in vals], [max(v) for v in vals], color=f"C{n - 1}", alpha=0.2)
+            ax.plot(steps, mean, color=f"C{i}", label=f"{name} ({len(c)} seeds)")
+            ax.fill_between(steps, [min(v) for v in vals], [max(v) for v in vals], color=f"C{i}", alpha=0.2)
         for j, (name, vals) in enumerate(ref[env_id]["curves"].items()):
             pts = sorted((int(k), v) for k, v in vals.items() if v is not None)
             if pts:
-                ax.plot(*zip(*pts), "--", color=f"C{max(n, 3) + j}", label=f"{REF_LABEL[name]} (BPQL's plot)")
+                ax.plot(*zip(*pts), "--", color=f"C{max(len(ours), 3) + j}", label=f"{REF_LABEL[name]} (BPQL's plot)")
         ax.set_title(f"{env_id}, total delay 9 (d_o 5, d_a 4)")
         ax.set_xlabel("env steps")
         ax.set_ylabel("mean return (10 episodes)")

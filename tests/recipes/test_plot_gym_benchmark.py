@@ -3,6 +3,7 @@ BPQL's read values, and the issue's targets computed from them."""
 
 import json
 
+import pytest
 from _recipes import load_recipe
 
 
@@ -68,8 +69,6 @@ def test_an_arm_adds_its_own_series_rows_and_targets(tmp_path):
     rows = (out / "gym_benchmark.csv").read_text().splitlines()
     assert rows[0] == "env,algorithm,step,mean,min,max,seeds,arm"
     assert any(r.startswith("HalfCheetah-v5,bsac,200000,4000") and r.endswith(",orthogonal init") for r in rows)
-    import pytest
-
     with pytest.raises(SystemExit, match="--arm: expected LABEL=FOLDER"):
         plot.main([*args, "--arm", str(ortho)])
     with pytest.raises(SystemExit, match="is not a folder"):
