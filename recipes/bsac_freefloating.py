@@ -46,6 +46,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
+from torchrl_teleop.algorithms import RESIDUAL_ALGORITHMS
 from torchrl_teleop.experiment import POLICY_KEY, atomic_torch_save, atomic_write_bytes, atomic_write_json, evaluate, make_env, save_policy
 
 # the recipes' own modules (run_folder, train_config, utils) sit beside this file
@@ -153,7 +154,8 @@ def train(cfg: DictConfig, out: Path, resume: bool) -> dict:
     act_spec = env.action_spec_unbatched
     check_memory(f"network.hidden={cfg.network.hidden}",
                  network_bytes(cfg.network.hidden, in_dim, critic_dim, act_spec.shape[-1]))
-    actor = make_actor(pkey, in_dim, act_spec, hidden=hidden).to(device)
+    # rbsac: a residual policy over the predictive controller's command (the forecast's last values).
+    actor = make_actor(pkey, in_dim, act_spec, hidden=hidden, residual=algorithm in RESIDUAL_ALGORITHMS).to(device)
     # optim.crossq: CrossQ's batch-normalised critics, trained without a target network.
     crossq = bool(cfg.optim.get("crossq", False))
     critic = make_critic(critic_dim, act_spec.shape[-1], hidden=hidden, layer_norm=cfg.network.layer_norm,

@@ -140,7 +140,7 @@ class LoggerSection:
 class TrainConfig:
     """Everything a training run reads (``recipes/config.yaml`` picks the delay scenario)."""
 
-    algorithm: str = "bsac"  # bsac | sacas | mapping | sac (delay-free) | adsac | vdpo | pbsac (predictive BSAC, FreeFloating) (env_factory.ALGORITHMS)
+    algorithm: str = "bsac"  # bsac | sacas | mapping | sac (delay-free) | adsac | vdpo | pbsac (predictive BSAC, FreeFloating) | rbsac (its residual variant) (env_factory.ALGORITHMS)
     seed: int = 0
     delay: DelaySection = MISSING
     env: EnvSection = field(default_factory=EnvSection)
@@ -233,8 +233,8 @@ def validate(cfg: DictConfig) -> DictConfig:
                          "check the spelling (python recipes/bsac_freefloating.py --cfg job lists every key)")
 
     check_algorithm(cfg.algorithm)
-    if cfg.algorithm == "pbsac" and cfg.env.name != "freefloating":
-        raise ValueError(f"algorithm=pbsac forecasts with a model of the FreeFloating robot; env.name={cfg.env.name} "
+    if cfg.algorithm in ("pbsac", "rbsac") and cfg.env.name != "freefloating":
+        raise ValueError(f"algorithm={cfg.algorithm} forecasts with a model of the FreeFloating robot; env.name={cfg.env.name} "
                          "has none (use algorithm=bsac there)")
     if cfg.logger.backend not in LOGGERS:
         _bad("logger.backend", cfg.logger.backend, str(list(LOGGERS)))

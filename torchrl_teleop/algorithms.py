@@ -6,6 +6,10 @@
 - ``pbsac`` (predictive BSAC): BSAC whose augmented state also carries the nominal-model
   forecast of the current state (:class:`~torchrl_teleop.controllers.NominalForecast`, the
   predictor's own prediction), FreeFloating only;
+- ``rbsac`` (residual predictive BSAC): predictive BSAC whose forecast also carries the
+  predictive controller's command, and whose actor is a residual policy over it
+  (:class:`~torchrl_teleop.modules.ResidualPrior`): it starts as the predictor and learns
+  a correction, FreeFloating only;
 - ``adsac``, ``vdpo``: losses of their own
   (:class:`~torchrl_teleop.objectives.ADSACLoss`, :class:`~torchrl_teleop.objectives.VDPOLoss`),
   on BSAC's env (the augmented state and the belief).
@@ -16,22 +20,28 @@
     >>> check_algorithm("ppo")
     Traceback (most recent call last):
     ...
-    ValueError: algorithm='ppo' is not supported; allowed values: ['bsac', 'sacas', 'mapping', 'sac', 'pbsac', 'adsac', 'vdpo']
+    ValueError: algorithm='ppo' is not supported; allowed values: ['bsac', 'sacas', 'mapping', 'sac', 'pbsac', 'rbsac', 'adsac', 'vdpo']
 """
 
 from __future__ import annotations
 
-__all__ = ["ALGORITHMS", "BSAC_LOSS_ALGORITHMS", "OWN_LOSS_ALGORITHMS", "POLICY_KEY", "check_algorithm", "deployed_as"]
+__all__ = ["ALGORITHMS", "BSAC_LOSS_ALGORITHMS", "FORECAST_ALGORITHMS", "OWN_LOSS_ALGORITHMS", "POLICY_KEY",
+           "RESIDUAL_ALGORITHMS", "check_algorithm", "deployed_as"]
 
 #: The algorithms BSACLoss trains (the same loss, other keys).
-BSAC_LOSS_ALGORITHMS = ("bsac", "sacas", "mapping", "sac", "pbsac")
+BSAC_LOSS_ALGORITHMS = ("bsac", "sacas", "mapping", "sac", "pbsac", "rbsac")
 #: The algorithms with a loss of their own.
 OWN_LOSS_ALGORITHMS = ("adsac", "vdpo")
 #: Every algorithm the recipe trains.
 ALGORITHMS = BSAC_LOSS_ALGORITHMS + OWN_LOSS_ALGORITHMS
 #: The key each algorithm's policy reads at deployment.
 POLICY_KEY = {"bsac": "augmented", "sacas": "augmented", "mapping": "observation", "sac": "observation",
-              "adsac": "augmented", "vdpo": "augmented", "pbsac": "augmented"}
+              "adsac": "augmented", "vdpo": "augmented", "pbsac": "augmented",
+              "rbsac": "augmented"}
+#: The algorithms whose augmented state carries the nominal-model forecast (FreeFloating only).
+FORECAST_ALGORITHMS = ("pbsac", "rbsac")
+#: The algorithms whose actor is a residual policy over the forecast's command.
+RESIDUAL_ALGORITHMS = ("rbsac",)
 
 
 def check_algorithm(algorithm: str, allowed=ALGORITHMS) -> str:

@@ -419,16 +419,21 @@ class PredictiveController(_ModelController):
     def _decide(self) -> np.ndarray:
         return np.clip(self.law(self.model), self.model.ctrl_low, self.model.ctrl_high)
 
-    def forecast(self, x: np.ndarray) -> np.ndarray:
+    def forecast(self, x: np.ndarray, command: bool = False) -> np.ndarray:
         """The predicted states (N, obs_dim) of augmented states ``x`` (N, n_x): the held
         observation advanced under the commands in flight to the step the new command acts
-        (what :meth:`_act` applies the law to); zeros where nothing has been received yet."""
+        (what :meth:`_act` applies the law to); zeros where nothing has been received yet.
+        ``command=True`` appends the command the controller sends from that prediction
+        (N, obs_dim + n_joints), zeros (no torque) where nothing has been received."""
         obs, window, age = decode_augmented(x, self.model.obs_dim, self.history, self.age_cap, self.model.n_joints)
-        out = np.zeros((x.shape[0], self.model.obs_dim))
+        width = self.model.obs_dim + (self.model.n_joints if command else 0)
+        out = np.zeros((x.shape[0], width))
         for i in range(x.shape[0]):
             if obs[i].any():
                 self._predict(obs[i], window[i], age[i])
-                out[i] = self.model.observe()
+                out[i, :self.model.obs_dim] = self.model.observe()
+                if command:
+                    out[i, self.model.obs_dim:] = self._decide()
         return out
 
     def __repr__(self):
@@ -448,10 +453,18 @@ class NominalForecast:
     the predictor's own output beside the window it came from, and can learn where the
     nominal model is wrong. The critic still reads the true state.
 
+    ``NominalForecast(delay, law=..., command=True)`` also appends the command the
+    predictive controller with that law sends from the forecast (``n_joints`` more values,
+    width 40): the base command of residual predictive BSAC (``algorithm="rbsac"``), whose
+    actor starts from it (:class:`~torchrl_teleop.modules.ResidualPrior`).
+
     Args:
         delay: the link's :class:`~torchrl_teleop.experiment.DelayConfig` (the env's); it
             fixes the layout of x_t and the uplink delay the forecast spans.
         model: the :class:`RobotModel` simulated (the nominal robot by default).
+        law: the reaching law of the appended command (:class:`JacobianLaw` with its
+            defaults); read only with ``command=True``.
+        command: append the predictor's command to the forecast state.
 
     Example:
         >>> import torch
@@ -465,17 +478,21 @@ class NominalForecast:
         (torch.Size([2, 6, 37]), 37)
     """
 
-    def __init__(self, delay, model: RobotModel | None = None):
-        self.predictor = PredictiveController(delay, model=model)
-        self.width = self.predictor.model.obs_dim
+    def __init__(self, delay, model: RobotModel | None = None, *, law=None, command: bool = False):
+        if not isinstance(command, bool):
+            raise TypeError(f"command={command!r} must be a bool (True: append the predictor's command)")
+        self.predictor = PredictiveController(delay, model=model, law=law)
+        self.command = command
+        self.width = self.predictor.model.obs_dim + (self.predictor.model.n_joints if command else 0)
 
     def __call__(self, x: torch.Tensor) -> torch.Tensor:
         flat = x.detach().reshape(-1, x.shape[-1]).cpu().double().numpy()
-        out = torch.as_tensor(self.predictor.forecast(flat), dtype=x.dtype)
+        out = torch.as_tensor(self.predictor.forecast(flat, command=self.command), dtype=x.dtype)
         return out.reshape(*x.shape[:-1], self.width).to(x.device)
 
     def __repr__(self):
-        return f"NominalForecast({self.predictor.delay.describe()}, model={self.predictor.model})"
+        extra = f", law={self.predictor.law}, command=True" if self.command else ""
+        return f"NominalForecast({self.predictor.delay.describe()}, model={self.predictor.model}{extra})"
 
 
 class PredictiveMPC(PredictiveController):

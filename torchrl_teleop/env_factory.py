@@ -24,7 +24,13 @@ from functools import partial
 
 from torchrl.envs import Compose, TransformedEnv
 
-from torchrl_teleop.algorithms import ALGORITHMS, POLICY_KEY, check_algorithm  # noqa: F401 (re-exported)
+from torchrl_teleop.algorithms import (  # noqa: F401 (re-exported)
+    ALGORITHMS,
+    FORECAST_ALGORITHMS,
+    POLICY_KEY,
+    RESIDUAL_ALGORITHMS,
+    check_algorithm,
+)
 from torchrl_teleop.envs import FreeFloatingEnv
 from torchrl_teleop.transforms.augment_state import AGE_SCALES, window_layout
 
@@ -118,13 +124,20 @@ def delay_fields() -> list[tuple[str, object, object]]:
 #: (``controllers.RobotModel``'s): the robot and its physics, never a fault.
 FORECAST_MODEL_KWARGS = ("mode", "frame_skip", "timestep", "integrator")
 
+#: The reaching law of residual predictive BSAC's base command: the predictive controller's
+#: tuned gains (``results/classical/tuning.json``, "predictive"), the classical contender of
+#: the long-delay tables.
+RESIDUAL_BASE_GAINS = {"gain": 3.0, "vmax": 0.5, "kd": 6.0}
+
 
 def delay_transforms(algorithm: str, delay: DelayConfig, env_kwargs: dict | None = None) -> list:
     """The delay transforms of ``algorithm``: none for delay-free SAC, the two channels
     for Mapping, the two channels and the augmented state for BSAC, SACAS, AD-SAC and
     VDPO, and for predictive BSAC (``"pbsac"``) the augmented state with the nominal-model
     forecast appended (:class:`~torchrl_teleop.controllers.NominalForecast`, a model of the
-    FreeFloating robot of ``env_kwargs``: its mode and physics settings)."""
+    FreeFloating robot of ``env_kwargs``: its mode and physics settings); for residual
+    predictive BSAC (``"rbsac"``) the forecast and the predictive controller's command from
+    it (:data:`RESIDUAL_BASE_GAINS`), the base its residual actor starts from."""
     from torchrl_teleop.transforms import ActionDelay, AugmentState, ObservationDelay
 
     check_algorithm(algorithm)
@@ -136,15 +149,19 @@ def delay_transforms(algorithm: str, delay: DelayConfig, env_kwargs: dict | None
     ]
     if POLICY_KEY[algorithm] == "augmented":
         forecast = None
-        if algorithm == "pbsac":
-            from torchrl_teleop.controllers import NominalForecast, RobotModel
+        if algorithm in FORECAST_ALGORITHMS:
+            from torchrl_teleop.controllers import JacobianLaw, NominalForecast, RobotModel
 
             if delay.age_scale != "link":  # the forecast reads the age as the predictor does: over A + 1
-                raise ValueError(f"algorithm='pbsac' needs the delay's age_scale='link' (its forecast decodes the age "
-                                 f"over A + 1), got age_scale={delay.age_scale!r}")
+                raise ValueError(f"algorithm={algorithm!r} needs the delay's age_scale='link' (its forecast decodes "
+                                 f"the age over A + 1), got age_scale={delay.age_scale!r}")
 
             kw = {k: v for k, v in (env_kwargs or {}).items() if k in FORECAST_MODEL_KWARGS}
-            forecast = NominalForecast(delay, model=RobotModel(**kw))
+            if algorithm in RESIDUAL_ALGORITHMS:
+                forecast = NominalForecast(delay, model=RobotModel(**kw), law=JacobianLaw(**RESIDUAL_BASE_GAINS),
+                                           command=True)
+            else:
+                forecast = NominalForecast(delay, model=RobotModel(**kw))
         ts.append(AugmentState(history=delay.history, age_scale=delay.age_scale, forecast=forecast))
     return ts
 
@@ -282,8 +299,8 @@ def make_env(
     ``transforms_before`` act between the robot and the link (e.g. joint faults,
     observation noise), ``transforms_after`` on the agent's side.
     """
-    if algorithm == "pbsac" and env_name != "freefloating":
-        raise ValueError(f"algorithm='pbsac' forecasts with a model of the FreeFloating robot; env_name={env_name!r} "
+    if algorithm in FORECAST_ALGORITHMS and env_name != "freefloating":
+        raise ValueError(f"algorithm={algorithm!r} forecasts with a model of the FreeFloating robot; env_name={env_name!r} "
                          "has none (use algorithm='bsac' there, or env_name='freefloating')")
     base, adapt = base_env(env_name, env_id, num_envs=num_envs, seed=seed, env_kwargs=env_kwargs, device=device)
     ts = [*adapt, *transforms_before, *delay_transforms(algorithm, delay, env_kwargs), *transforms_after]

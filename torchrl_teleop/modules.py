@@ -44,6 +44,7 @@ from torchrl_teleop._checks import check_int
 __all__ = [
     "EnsembleQNet",
     "ListEnsemble",
+    "ResidualPrior",
     "as_ensemble",
     "make_actor",
     "make_critic",
@@ -142,6 +143,65 @@ class _InputCheck:
             )
 
 
+class ResidualPrior(nn.Module):
+    """A residual policy over a base command: the ``loc, scale`` network ``net`` whose
+    pre-tanh mean is shifted by ``atanh((u - mid) / half)``, where ``u`` is the base
+    command, the last ``act_dim`` values of the input, and ``mid``, ``half`` the centre
+    and half-width of the action box (``u`` is clamped to ``clip`` of the box first, so
+    the shift stays finite: ``atanh(0.995)`` is about 3.0).
+
+    With the network's output at zero the squashed mean ``mid + half * tanh(loc)`` is
+    the base command itself: the policy starts from the base controller and learns a
+    correction. The distribution stays the actor's ``TanhNormal`` on the action box
+    (its log-prob is exact), so every loss that samples a :func:`make_actor` policy
+    trains it unchanged. Residual predictive BSAC (``algorithm="rbsac"``) reads the
+    predictive controller's command from the forecast
+    (:class:`~torchrl_teleop.controllers.NominalForecast` with ``command=True``).
+
+    Args:
+        net: maps the input (..., in_dim) to ``(loc, scale)``, each (..., act_dim).
+        low, high: the action box (act_dim,).
+        clip: the fraction of the half-width ``u`` is clamped to, in (0, 1).
+
+    Example:
+        >>> import torch
+        >>> from tensordict.nn import NormalParamExtractor
+        >>> net = nn.Sequential(nn.Linear(5, 4), NormalParamExtractor())
+        >>> _ = torch.nn.init.zeros_(net[0].weight), torch.nn.init.zeros_(net[0].bias)
+        >>> prior = ResidualPrior(net, -0.5 * torch.ones(2), 0.5 * torch.ones(2))
+        >>> loc, scale = prior(torch.tensor([0.0, 0.0, 0.0, 0.25, -0.1]))
+        >>> (0.5 * torch.tanh(loc)).detach()     # the base command: the input's last two values
+        tensor([ 0.2500, -0.1000])
+    """
+
+    def __init__(self, net: nn.Module, low: torch.Tensor, high: torch.Tensor, clip: float = 0.995):
+        super().__init__()
+        low, high = torch.as_tensor(low, dtype=torch.float32), torch.as_tensor(high, dtype=torch.float32)
+        if low.ndim != 1 or low.shape != high.shape or not bool((high > low).all()):
+            raise ValueError(f"low={low.tolist()} and high={high.tolist()} must be 1-D bounds of one action "
+                             "with high > low")
+        if isinstance(clip, bool) or not isinstance(clip, (int, float)) or not 0.0 < clip < 1.0:
+            raise ValueError(f"clip={clip!r} must be a float in (0, 1)")
+        self.net = net
+        self.act_dim = int(low.shape[0])
+        self.clip = float(clip)
+        # Not in the state dict: they follow from the action spec the actor is rebuilt with.
+        self.register_buffer("box_mid", (high + low) / 2, persistent=False)
+        self.register_buffer("box_half", (high - low) / 2, persistent=False)
+
+    def prior(self, x: torch.Tensor) -> torch.Tensor:
+        """The pre-tanh mean of the base command in ``x`` (its last ``act_dim`` values)."""
+        u = x[..., -self.act_dim:]
+        return torch.atanh(((u - self.box_mid) / self.box_half).clamp(-self.clip, self.clip))
+
+    def forward(self, x: torch.Tensor):
+        loc, scale = self.net(x)
+        return loc + self.prior(x), scale
+
+    def extra_repr(self) -> str:
+        return f"base command: the input's last {self.act_dim} values, clip={self.clip:g}"
+
+
 def make_actor(
     in_key,
     in_dim: int,
@@ -150,6 +210,7 @@ def make_actor(
     *,
     activation: str = "relu",
     out_key="action",
+    residual: bool = False,
 ) -> ProbabilisticActor:
     """The tanh-Gaussian policy pi(a | x) as a torchrl ``ProbabilisticActor``.
 
@@ -175,6 +236,8 @@ def make_actor(
         hidden: hidden layer widths; the paper uses (256, 256).
         activation: ``"relu"`` (paper), ``"tanh"`` or ``"elu"``.
         out_key: where the action is written.
+        residual: a residual policy over the base command held in the input's last
+            ``A`` values (:class:`ResidualPrior`; residual predictive BSAC).
 
     Example:
         >>> from torchrl.data import Bounded
@@ -189,9 +252,16 @@ def make_actor(
     # A clear error for an input of another size (another link or history K) instead of
     # torch's "mat1 and mat2 shapes cannot be multiplied"; a hook adds no parameter.
     net.register_forward_pre_hook(_InputCheck(in_key, in_dim))
-    module = TensorDictModule(net, in_keys=[in_key], out_keys=["loc", "scale"])
     low = spec.space.low.clone()
     high = spec.space.high.clone()
+    if not isinstance(residual, bool):
+        raise TypeError(f"residual={residual!r} must be a bool")
+    if residual:
+        if in_dim <= act_dim:
+            raise ValueError(f"residual=True reads the base command from the input's last {act_dim} values; "
+                             f"in_dim={in_dim} leaves no state before it")
+        net = ResidualPrior(net, low, high)
+    module = TensorDictModule(net, in_keys=[in_key], out_keys=["loc", "scale"])
     return ProbabilisticActor(
         module,
         in_keys=["loc", "scale"],

@@ -17,7 +17,7 @@ from dataclasses import asdict, replace
 import torch
 from torchrl.data import Composite
 
-from torchrl_teleop.algorithms import POLICY_KEY, check_algorithm
+from torchrl_teleop.algorithms import POLICY_KEY, RESIDUAL_ALGORITHMS, check_algorithm
 from torchrl_teleop.env_factory import ENV_NAMES, DelayConfig, check_env, env_action_spec
 from torchrl_teleop.files import atomic_torch_save
 from torchrl_teleop.transforms.augment_state import augmented_width
@@ -249,7 +249,8 @@ def load_policy(path, action_spec=None):
     leaf = action_spec["action"] if isinstance(action_spec, Composite) and "action" in action_spec.keys() else action_spec
     act_dim = int(leaf.shape[-1]) if len(leaf.shape) else 0
     check_policy_meta(meta, blob.get("state_dict"), path, act_dim)
-    actor = make_actor(POLICY_KEY[meta["algorithm"]], meta["in_dim"], action_spec, hidden=tuple(meta["hidden"]))
+    actor = make_actor(POLICY_KEY[meta["algorithm"]], meta["in_dim"], action_spec, hidden=tuple(meta["hidden"]),
+                       residual=meta["algorithm"] in RESIDUAL_ALGORITHMS)
     try:
         actor.load_state_dict(blob["state_dict"])
     except Exception as e:

@@ -486,7 +486,7 @@ def test_algorithms_differ_by_keys_only(algorithm):
     td["next", "observation"] = torch.randn(BATCH, N_OBS)
     td["action"] = td["next", "applied_action"] * 0.5
     actor_dim = N_OBS if algorithm in ("mapping", "sac") else N_X
-    critic_dim = {"bsac": N_OBS, "pbsac": N_OBS, "sacas": N_X, "mapping": N_OBS, "sac": N_OBS}[algorithm]
+    critic_dim = {"bsac": N_OBS, "pbsac": N_OBS, "rbsac": N_OBS, "sacas": N_X, "mapping": N_OBS, "sac": N_OBS}[algorithm]
     in_key = "observation" if algorithm in ("mapping", "sac") else "augmented"
     torch.manual_seed(0)
     loss = BSACLoss(make_actor(in_key, actor_dim, _spec(), HIDDEN), make_critic(critic_dim, N_ACT, HIDDEN))
@@ -497,6 +497,7 @@ def test_algorithms_differ_by_keys_only(algorithm):
     expected_critic = {
         "bsac": "belief",
         "pbsac": "belief",  # BSAC's keys: its augmented state is wider (the env appends the forecast)
+        "rbsac": "belief",  # the same; its actor is a residual policy over the forecast's command
         "sacas": ("next", "decision_augmented"),
         "mapping": "observation",
         "sac": "observation",
@@ -584,7 +585,7 @@ def test_bad_keys_and_estimators():
         loss.set_keys(observation="obs")
     with pytest.raises(ValueError, match="key belief must be a str or a non-empty tuple of str"):
         loss.set_keys(belief=3)
-    with pytest.raises(ValueError, match=r"algorithm must be one of \('bsac', 'sacas', 'mapping', 'sac', 'pbsac'\)"):
+    with pytest.raises(ValueError, match=r"algorithm must be one of \('bsac', 'sacas', 'mapping', 'sac', 'pbsac', 'rbsac'\)"):
         bsac_keys("ppo")
     with pytest.raises(ValueError, match="value_type must be ValueEstimators.TD0"):
         loss.make_value_estimator(ValueEstimators.GAE)

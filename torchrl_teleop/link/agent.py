@@ -195,7 +195,7 @@ def make_controller(spec: str, link) -> _Controller:
     ``"zero"`` (zero torque). The history ``K`` of a policy is its own; a
     controller's is the link's (``d_o + xi_o + d_a + xi_a``)."""
     from torchrl_teleop.controllers import DelayedJacobianController, JacobianLaw, PredictiveController
-    from torchrl_teleop.algorithms import POLICY_KEY
+    from torchrl_teleop.algorithms import FORECAST_ALGORITHMS, POLICY_KEY
     from torchrl_teleop.env_factory import DelayConfig
     from torchrl_teleop.policies import load_policy
     from torchrl_teleop.policies import policy_history
@@ -221,8 +221,8 @@ def make_controller(spec: str, link) -> _Controller:
 
         p = pretrained.load(spec)
         actor, meta, name = p.actor, p.meta, spec
-    if meta["algorithm"] == "pbsac":
-        raise ValueError(f"policy={spec!r} is a predictive BSAC policy (algorithm 'pbsac'): its input carries the "
+    if meta["algorithm"] in FORECAST_ALGORITHMS:
+        raise ValueError(f"policy={spec!r} is a predictive BSAC policy (algorithm {meta['algorithm']!r}): its input carries the "
                          "nominal-model forecast, which the live link's state builder does not compute; evaluate it "
                          "with recipes/evaluate.py or torchrl_teleop.experiment.evaluate")
     actor.eval()

@@ -64,8 +64,9 @@ def bsac_keys(algorithm: str) -> dict:
     :class:`BSACLoss._AcceptedKeys`):
 
     - ``"bsac"``: actor on the decision's augmented state, critic on the belief
-      (the defaults); ``"pbsac"`` (predictive BSAC) the same keys, its augmented
-      state carries the nominal-model forecast (the env builds it).
+      (the defaults); ``"pbsac"`` (predictive BSAC) and ``"rbsac"`` (its residual
+      variant) the same keys, their augmented state carries the nominal-model
+      forecast (the env builds it).
     - ``"sacas"``: actor and critic both on the augmented state.
     - ``"mapping"`` and ``"sac"`` (delay-free): both on ``"observation"``, the
       policy's own ``"action"`` (no applied command), every row valid.
@@ -78,7 +79,7 @@ def bsac_keys(algorithm: str) -> dict:
         >>> bsac_keys("sac")["valid"] is None, bsac_keys("sac")["applied_action"] is None
         (True, True)
     """
-    if algorithm in ("bsac", "pbsac"):
+    if algorithm in ("bsac", "pbsac", "rbsac"):
         return {f.name: f.default for f in fields(BSACLoss._AcceptedKeys)}
     if algorithm == "sacas":
         keys = bsac_keys("bsac")
