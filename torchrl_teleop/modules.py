@@ -147,8 +147,11 @@ class ResidualPrior(nn.Module):
     """A residual policy over a base command: the ``loc, scale`` network ``net`` whose
     pre-tanh mean is shifted by ``atanh((u - mid) / half)``, where ``u`` is the base
     command, the last ``act_dim`` values of the input, and ``mid``, ``half`` the centre
-    and half-width of the action box (``u`` is clamped to ``clip`` of the box first, so
-    the shift stays finite: ``atanh(0.995)`` is about 3.0).
+    and half-width of the action box. ``u`` is clamped to ``clip`` of the box first, so
+    the shift stays finite and off the flat end of tanh: at the default 0.9 (shift 1.47)
+    a saturated base command becomes 0.9 of the limit, and the action still moves by
+    0.19 of ``half`` per unit of ``loc`` there (at 0.995, shift 3.0, by 0.01). The
+    predictive controller's tuned commands saturate about half of the time.
 
     With the network's output at zero the squashed mean ``mid + half * tanh(loc)`` is
     the base command itself: the policy starts from the base controller and learns a
@@ -161,7 +164,8 @@ class ResidualPrior(nn.Module):
     Args:
         net: maps the input (..., in_dim) to ``(loc, scale)``, each (..., act_dim).
         low, high: the action box (act_dim,).
-        clip: the fraction of the half-width ``u`` is clamped to, in (0, 1).
+        clip: the fraction of the half-width ``u`` is clamped to, in (0, 1); kept in the
+            state dict.
 
     Example:
         >>> import torch
@@ -174,7 +178,7 @@ class ResidualPrior(nn.Module):
         tensor([ 0.2500, -0.1000])
     """
 
-    def __init__(self, net: nn.Module, low: torch.Tensor, high: torch.Tensor, clip: float = 0.995):
+    def __init__(self, net: nn.Module, low: torch.Tensor, high: torch.Tensor, clip: float = 0.9):
         super().__init__()
         low, high = torch.as_tensor(low, dtype=torch.float32), torch.as_tensor(high, dtype=torch.float32)
         if low.ndim != 1 or low.shape != high.shape or not bool((high > low).all()):
@@ -184,7 +188,8 @@ class ResidualPrior(nn.Module):
             raise ValueError(f"clip={clip!r} must be a float in (0, 1)")
         self.net = net
         self.act_dim = int(low.shape[0])
-        self.clip = float(clip)
+        # In the state dict, so that a policy file rebuilds the prior it was trained with.
+        self.register_buffer("clip", torch.tensor(float(clip)))
         # Not in the state dict: they follow from the action spec the actor is rebuilt with.
         self.register_buffer("box_mid", (high + low) / 2, persistent=False)
         self.register_buffer("box_half", (high - low) / 2, persistent=False)
@@ -192,14 +197,14 @@ class ResidualPrior(nn.Module):
     def prior(self, x: torch.Tensor) -> torch.Tensor:
         """The pre-tanh mean of the base command in ``x`` (its last ``act_dim`` values)."""
         u = x[..., -self.act_dim:]
-        return torch.atanh(((u - self.box_mid) / self.box_half).clamp(-self.clip, self.clip))
+        return torch.atanh(torch.clamp((u - self.box_mid) / self.box_half, -self.clip, self.clip))
 
     def forward(self, x: torch.Tensor):
         loc, scale = self.net(x)
         return loc + self.prior(x), scale
 
     def extra_repr(self) -> str:
-        return f"base command: the input's last {self.act_dim} values, clip={self.clip:g}"
+        return f"base command: the input's last {self.act_dim} values, clip={float(self.clip):g}"
 
 
 def make_actor(

@@ -62,8 +62,9 @@ def test_an_untrained_residual_actor_acts_as_the_predictor():
     with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
         td = env.rollout(15, actor, break_when_any_done=False)
     base = td["augmented"][..., -3:]
-    # the deterministic action is the base command (clamped to 0.995 of the box)
-    torch.testing.assert_close(td["action"], base.clamp(-0.4975, 0.4975), atol=1e-5, rtol=0)
+    # the deterministic action is the base command (clamped to 0.9 of the box)
+    torch.testing.assert_close(td["action"], base.clamp(-0.45, 0.45), atol=1e-5, rtol=0)
+    assert (base.abs() > 0.45).any()  # the clamp was exercised
     # and a plain actor on the same input does not follow it
     plain = _zero_last_layer_plain(make_actor("augmented", n_x, env.action_spec, hidden=(16, 16)))
     with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
@@ -104,9 +105,11 @@ def test_the_policy_file_round_trips_the_residual_actor(tmp_path):
     env = make_env("rbsac", delay, num_envs=1, seed=0)
     n_x = env.observation_spec["augmented"].shape[-1]
     actor = make_actor("augmented", n_x, env.action_spec, hidden=(16, 16), residual=True)
+    actor.module[0].module.clip.fill_(0.7)  # another prior than the default: the file keeps it
     save_policy(tmp_path / "p.pt", actor, algorithm="rbsac", delay=delay, hidden=(16, 16), in_dim=n_x)
     loaded, meta = load_policy(tmp_path / "p.pt")
     assert isinstance(loaded.module[0].module, ResidualPrior)
+    assert float(loaded.module[0].module.clip) == pytest.approx(0.7)
     x = torch.randn(5, n_x)
     with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
         want = actor(TensorDict({"augmented": x}, [5]))["action"]
