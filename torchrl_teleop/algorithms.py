@@ -8,7 +8,7 @@
   predictor's own prediction), FreeFloating only;
 - ``rbsac`` (residual predictive BSAC): predictive BSAC whose forecast also carries the
   predictive controller's command, and whose actor is a residual policy over it
-  (:class:`~torchrl_teleop.modules.ResidualPrior`): it starts as the predictor and learns
+  (:class:`~torchrl_teleop.modules.ResidualBox`): it starts as the predictor and learns
   a correction, FreeFloating only;
 - ``adsac``, ``vdpo``: losses of their own
   (:class:`~torchrl_teleop.objectives.ADSACLoss`, :class:`~torchrl_teleop.objectives.VDPOLoss`),

@@ -456,7 +456,7 @@ class NominalForecast:
     ``NominalForecast(delay, law=..., command=True)`` also appends the command the
     predictive controller with that law sends from the forecast (``n_joints`` more values,
     width 40): the base command of residual predictive BSAC (``algorithm="rbsac"``), whose
-    actor starts from it (:class:`~torchrl_teleop.modules.ResidualPrior`).
+    actor starts from it (:class:`~torchrl_teleop.modules.ResidualBox`).
 
     Args:
         delay: the link's :class:`~torchrl_teleop.experiment.DelayConfig` (the env's); it

@@ -44,7 +44,7 @@ from torchrl_teleop._checks import check_int
 __all__ = [
     "EnsembleQNet",
     "ListEnsemble",
-    "ResidualPrior",
+    "ResidualBox",
     "as_ensemble",
     "make_actor",
     "make_critic",
@@ -143,68 +143,64 @@ class _InputCheck:
             )
 
 
-class ResidualPrior(nn.Module):
-    """A residual policy over a base command: the ``loc, scale`` network ``net`` whose
-    pre-tanh mean is shifted by ``atanh((u - mid) / half)``, where ``u`` is the base
-    command, the last ``act_dim`` values of the input, and ``mid``, ``half`` the centre
-    and half-width of the action box. ``u`` is clamped to ``clip`` of the box first, so
-    the shift stays finite and off the flat end of tanh: at the default 0.9 (shift 1.47)
-    a saturated base command becomes 0.9 of the limit, and the action still moves by
-    0.19 of ``half`` per unit of ``loc`` there (at 0.995, shift 3.0, by 0.01). The
-    predictive controller's tuned commands saturate about half of the time.
+class ResidualBox(nn.Module):
+    """A residual policy over a base command ``u``, the last ``act_dim`` values of the
+    input: the ``loc, scale`` network ``net`` drives a ``TanhNormal`` on the box
+    ``[u - radius, u + radius]`` around it, so that the action is
+    ``u + radius * tanh(loc + scale * noise)`` and the squashed mean at ``loc = 0`` is the
+    base command itself. The policy starts from the base controller and learns a
+    bounded correction; its log-prob (and so SAC's entropy) does not depend on ``u``.
 
-    With the network's output at zero the squashed mean ``mid + half * tanh(loc)`` is
-    the base command itself: the policy starts from the base controller and learns a
-    correction. The distribution stays the actor's ``TanhNormal`` on the action box
-    (its log-prob is exact), so every loss that samples a :func:`make_actor` policy
-    trains it unchanged. Residual predictive BSAC (``algorithm="rbsac"``) reads the
-    predictive controller's command from the forecast
+    The action may leave the env's box by up to ``radius`` where ``u`` is at a torque
+    limit; the robot's motors clip it (FreeFloating does), and the critic learns that
+    beyond the limit nothing changes. A box around ``u`` cut to the env's limits would
+    have its centre away from a saturated ``u`` (the predictor's tuned commands saturate
+    about half of the time), and the entropy bonus would pull the policy off the limit.
+
+    It returns ``(loc, scale, low, high)``: :func:`make_actor` maps them onto the
+    ``TanhNormal``'s arguments; :class:`~torchrl_teleop.objectives.BSACLoss` samples
+    it on its tensor-only path (:meth:`mid_half`). Residual predictive BSAC
+    (``algorithm="rbsac"``) reads the predictive controller's command from the forecast
     (:class:`~torchrl_teleop.controllers.NominalForecast` with ``command=True``).
 
     Args:
         net: maps the input (..., in_dim) to ``(loc, scale)``, each (..., act_dim).
-        low, high: the action box (act_dim,).
-        clip: the fraction of the half-width ``u`` is clamped to, in (0, 1); kept in the
-            state dict.
+        act_dim: the action size (the base command's).
+        radius: the half-width of the box around ``u`` (> 0, in action units); kept in
+            the state dict.
 
     Example:
         >>> import torch
         >>> from tensordict.nn import NormalParamExtractor
         >>> net = nn.Sequential(nn.Linear(5, 4), NormalParamExtractor())
         >>> _ = torch.nn.init.zeros_(net[0].weight), torch.nn.init.zeros_(net[0].bias)
-        >>> prior = ResidualPrior(net, -0.5 * torch.ones(2), 0.5 * torch.ones(2))
-        >>> loc, scale = prior(torch.tensor([0.0, 0.0, 0.0, 0.25, -0.1]))
-        >>> (0.5 * torch.tanh(loc)).detach()     # the base command: the input's last two values
-        tensor([ 0.2500, -0.1000])
+        >>> box = ResidualBox(net, act_dim=2, radius=0.25)
+        >>> loc, scale, low, high = box(torch.tensor([0.0, 0.0, 0.0, 0.5, -0.1]))
+        >>> low, high                    # around the base command, the input's last two values
+        (tensor([ 0.2500, -0.3500]), tensor([0.7500, 0.1500]))
     """
 
-    def __init__(self, net: nn.Module, low: torch.Tensor, high: torch.Tensor, clip: float = 0.9):
+    def __init__(self, net: nn.Module, act_dim: int, radius: float = 0.25):
         super().__init__()
-        low, high = torch.as_tensor(low, dtype=torch.float32), torch.as_tensor(high, dtype=torch.float32)
-        if low.ndim != 1 or low.shape != high.shape or not bool((high > low).all()):
-            raise ValueError(f"low={low.tolist()} and high={high.tolist()} must be 1-D bounds of one action "
-                             "with high > low")
-        if isinstance(clip, bool) or not isinstance(clip, (int, float)) or not 0.0 < clip < 1.0:
-            raise ValueError(f"clip={clip!r} must be a float in (0, 1)")
+        check_int("act_dim", low=1, value=act_dim)
+        if isinstance(radius, bool) or not isinstance(radius, (int, float)) or not (0.0 < radius < math.inf):
+            raise ValueError(f"radius={radius!r} must be a finite number > 0 (action units)")
         self.net = net
-        self.act_dim = int(low.shape[0])
-        # In the state dict, so that a policy file rebuilds the prior it was trained with.
-        self.register_buffer("clip", torch.tensor(float(clip)))
-        # Not in the state dict: they follow from the action spec the actor is rebuilt with.
-        self.register_buffer("box_mid", (high + low) / 2, persistent=False)
-        self.register_buffer("box_half", (high - low) / 2, persistent=False)
+        self.act_dim = int(act_dim)
+        # In the state dict, so that a policy file rebuilds the box it was trained with.
+        self.register_buffer("radius", torch.full((self.act_dim,), float(radius)))
 
-    def prior(self, x: torch.Tensor) -> torch.Tensor:
-        """The pre-tanh mean of the base command in ``x`` (its last ``act_dim`` values)."""
-        u = x[..., -self.act_dim:]
-        return torch.atanh(torch.clamp((u - self.box_mid) / self.box_half, -self.clip, self.clip))
+    def mid_half(self, x: torch.Tensor):
+        """The box's centre (the base command, (..., act_dim)) and half-width ((act_dim,))."""
+        return x[..., -self.act_dim:], self.radius
 
     def forward(self, x: torch.Tensor):
         loc, scale = self.net(x)
-        return loc + self.prior(x), scale
+        u = x[..., -self.act_dim:]
+        return loc, scale, u - self.radius, u + self.radius
 
     def extra_repr(self) -> str:
-        return f"base command: the input's last {self.act_dim} values, clip={float(self.clip):g}"
+        return f"base command: the input's last {self.act_dim} values, radius={float(self.radius[0]):g}"
 
 
 def make_actor(
@@ -242,7 +238,7 @@ def make_actor(
         activation: ``"relu"`` (paper), ``"tanh"`` or ``"elu"``.
         out_key: where the action is written.
         residual: a residual policy over the base command held in the input's last
-            ``A`` values (:class:`ResidualPrior`; residual predictive BSAC).
+            ``A`` values (:class:`ResidualBox`, radius 0.25; residual predictive BSAC).
 
     Example:
         >>> from torchrl.data import Bounded
@@ -265,7 +261,16 @@ def make_actor(
         if in_dim <= act_dim:
             raise ValueError(f"residual=True reads the base command from the input's last {act_dim} values; "
                              f"in_dim={in_dim} leaves no state before it")
-        net = ResidualPrior(net, low, high)
+        box = TensorDictModule(ResidualBox(net, act_dim), in_keys=[in_key], out_keys=["loc", "scale", "low", "high"])
+        return ProbabilisticActor(
+            box,
+            in_keys=["loc", "scale", "low", "high"],
+            out_keys=[out_key],
+            spec=spec.clone(),
+            distribution_class=TanhNormal,
+            return_log_prob=True,
+            default_interaction_type=InteractionType.RANDOM,
+        )
     module = TensorDictModule(net, in_keys=[in_key], out_keys=["loc", "scale"])
     return ProbabilisticActor(
         module,

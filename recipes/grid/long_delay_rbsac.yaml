@@ -1,11 +1,10 @@
 # @package _global_
-# Residual predictive BSAC (algorithm=rbsac: the actor is a residual policy over the tuned
-# predictive controller's command, modules.ResidualPrior) on the long links, started warm so
-# that the first updates do not undo the prior: the residual actor collects from the first
-# frame (no uniform random phase), the updates start after 5k frames, the first 5k of them
-# train the critic alone (actor and temperature frozen), and the temperature starts small.
-# Without this (a uniform random start, alpha 1.0) the periodic success at c-32 fell from the
-# untrained actor's 1.00 to 0.30 by 10k env steps (docs/algorithms.md).
+# Residual predictive BSAC (algorithm=rbsac: the actor is a residual policy on a box of
+# +-0.25 around the tuned predictive controller's command, modules.ResidualBox) on the long
+# links, started warm so that the first updates meet a critic of the predictor's behaviour:
+# the residual actor collects from the first frame (no uniform random phase), the updates
+# start after 5k frames, the first 5k of them train the critic alone (actor and temperature
+# frozen), and the temperature starts small (docs/algorithms.md).
 #
 #   python recipes/bsac_freefloating.py -m +grid=long_delay_rbsac
 #   python recipes/bsac_freefloating.py -m +grid=long_delay_rbsac delay=c-32 seed=0      # one cell

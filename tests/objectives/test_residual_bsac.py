@@ -1,5 +1,5 @@
 """Residual predictive BSAC (algorithm=rbsac): the forecast also carries the predictive
-controller's command, and the actor is a residual policy over it (modules.ResidualPrior), so
+controller's command, and the actor is a residual policy over it (modules.ResidualBox), so
 that an untrained actor acts as the predictor and the loss trains it unchanged."""
 
 import json
@@ -15,17 +15,17 @@ from torchrl.envs.utils import ExplorationType, check_env_specs, set_exploration
 from torchrl_teleop.controllers import JacobianLaw, NominalForecast, PredictiveController
 from torchrl_teleop.env_factory import RESIDUAL_BASE_GAINS
 from torchrl_teleop.experiment import DelayConfig, load_policy, make_env, save_policy
-from torchrl_teleop.modules import ResidualPrior, make_actor, make_critic
+from torchrl_teleop.modules import ResidualBox, make_actor, make_critic
 from torchrl_teleop.objectives import BSACLoss, bsac_keys
+from torchrl_teleop.objectives.bsac import sample_tanh_gaussian
 
 ROOT = Path(__file__).resolve().parents[2]
 N_OBS = 37
 
 
 def _zero_last_layer(actor):
-    """An actor whose network outputs loc = 0 and the smallest scale: its mean is the prior alone."""
-    net = actor.module[0].module.net
-    last = [m for m in net.modules() if isinstance(m, nn.Linear)][-1]
+    """An actor whose network outputs loc = 0: its squashed mean is the box's centre."""
+    last = [m for m in actor.module[0].module.modules() if isinstance(m, nn.Linear)][-1]
     nn.init.zeros_(last.weight)
     nn.init.zeros_(last.bias)
     return actor
@@ -62,21 +62,16 @@ def test_an_untrained_residual_actor_acts_as_the_predictor():
     with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
         td = env.rollout(15, actor, break_when_any_done=False)
     base = td["augmented"][..., -3:]
-    # the deterministic action is the base command (clamped to 0.9 of the box)
-    torch.testing.assert_close(td["action"], base.clamp(-0.45, 0.45), atol=1e-5, rtol=0)
-    assert (base.abs() > 0.45).any()  # the clamp was exercised
-    # and a plain actor on the same input does not follow it
-    plain = _zero_last_layer_plain(make_actor("augmented", n_x, env.action_spec, hidden=(16, 16)))
+    # the deterministic action is the base command
+    torch.testing.assert_close(td["action"], base, atol=1e-6, rtol=0)
+    assert (base.abs() > 0.45).any() and (base.abs() < 0.4).any()  # saturated and not
+    # sampled actions stay within the radius (0.25) of it; a plain actor on the same input does not follow it
+    td = env.rollout(15, actor, break_when_any_done=False)
+    assert ((td["action"] - td["augmented"][..., -3:]).abs() <= 0.25 + 1e-6).all()
+    plain = _zero_last_layer(make_actor("augmented", n_x, env.action_spec, hidden=(16, 16)))
     with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
         a = plain(TensorDict({"augmented": td["augmented"]}, td.batch_size))["action"]
-    assert (a - base).abs().max() > 0.05
-
-
-def _zero_last_layer_plain(actor):
-    last = [m for m in actor.module[0].module.modules() if isinstance(m, nn.Linear)][-1]
-    nn.init.zeros_(last.weight)
-    nn.init.zeros_(last.bias)
-    return actor
+    assert (a - td["augmented"][..., -3:]).abs().max() > 0.05
 
 
 def test_the_loss_fast_path_samples_the_residual_actors_own_distribution():
@@ -85,19 +80,18 @@ def test_the_loss_fast_path_samples_the_residual_actors_own_distribution():
     actor = make_actor("augmented", 20, spec, hidden=(16, 16), residual=True)
     loss = BSACLoss(actor, make_critic(N_OBS, 3, hidden=(16, 16)), action_spec=spec)
     loss.set_keys(**bsac_keys("rbsac"))
-    assert loss._policy_net is actor.module[0].module  # the tensor-only path, not get_dist
+    assert loss._policy_net is actor.module[0].module.net  # the tensor-only path, not get_dist
     x = torch.randn(64, 20)
     x[:, -3:] = torch.rand(64, 3) - 0.5  # base commands inside the box
     noise = torch.randn(64, 3)
     a, logp = loss._sample(x, noise)
     dist = actor.get_dist(TensorDict({"augmented": x}, [64]))
     torch.testing.assert_close(logp, dist.log_prob(a), atol=2e-4, rtol=1e-4)
-    loc, scale = actor.module[0].module(x)
-    torch.testing.assert_close(a, 0.5 * torch.tanh(loc + scale * noise), atol=1e-6, rtol=0)
-    # the base command moves the sample: the same noise at another base gives another action
-    x2 = x.clone()
-    x2[:, -3:] = -x2[:, -3:]
-    assert (loss._sample(x2, noise)[0] - a).abs().max() > 0.1
+    loc, scale = actor.module[0].module.net(x)
+    torch.testing.assert_close(a, x[:, -3:] + 0.25 * torch.tanh(loc + scale * noise), atol=1e-6, rtol=0)
+    # the log-prob is that of the residual alone: the box's centre does not enter it
+    _, logp_centred = sample_tanh_gaussian(loc, scale, torch.zeros(3), 0.25 * torch.ones(3), noise)
+    torch.testing.assert_close(logp, logp_centred)
 
 
 def test_the_policy_file_round_trips_the_residual_actor(tmp_path):
@@ -105,11 +99,11 @@ def test_the_policy_file_round_trips_the_residual_actor(tmp_path):
     env = make_env("rbsac", delay, num_envs=1, seed=0)
     n_x = env.observation_spec["augmented"].shape[-1]
     actor = make_actor("augmented", n_x, env.action_spec, hidden=(16, 16), residual=True)
-    actor.module[0].module.clip.fill_(0.7)  # another prior than the default: the file keeps it
+    actor.module[0].module.radius.fill_(0.1)  # another box than the default: the file keeps it
     save_policy(tmp_path / "p.pt", actor, algorithm="rbsac", delay=delay, hidden=(16, 16), in_dim=n_x)
     loaded, meta = load_policy(tmp_path / "p.pt")
-    assert isinstance(loaded.module[0].module, ResidualPrior)
-    assert float(loaded.module[0].module.clip) == pytest.approx(0.7)
+    assert isinstance(loaded.module[0].module, ResidualBox)
+    assert float(loaded.module[0].module.radius[0]) == pytest.approx(0.1)
     x = torch.randn(5, n_x)
     with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
         want = actor(TensorDict({"augmented": x}, [5]))["action"]
@@ -124,10 +118,8 @@ def test_bad_residual_arguments_are_named():
     with pytest.raises(TypeError, match="residual='yes' must be a bool"):
         make_actor("augmented", 20, spec, residual="yes")
     net = nn.Sequential(nn.Linear(5, 4), NormalParamExtractor())
-    with pytest.raises(ValueError, match="clip=1.0 must be a float in \\(0, 1\\)"):
-        ResidualPrior(net, -torch.ones(2), torch.ones(2), clip=1.0)
-    with pytest.raises(ValueError, match="must be 1-D bounds of one action with high > low"):
-        ResidualPrior(net, torch.ones(2), torch.ones(2))
+    with pytest.raises(ValueError, match="radius=0.0 must be a finite number > 0"):
+        ResidualBox(net, 2, radius=0.0)
     with pytest.raises(TypeError, match="command=1 must be a bool"):
         NominalForecast(DelayConfig(delay=2), command=1)
     with pytest.raises(ValueError, match="algorithm='rbsac' forecasts with a model of the FreeFloating robot"):

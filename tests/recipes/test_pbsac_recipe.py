@@ -39,14 +39,14 @@ def test_pbsac_needs_freefloating(tmp_path, recipe):
 
 
 def test_rbsac_trains_and_its_policy_is_rebuilt_as_a_residual_actor(tmp_path, recipe):
-    from torchrl_teleop.modules import ResidualPrior
+    from torchrl_teleop.modules import ResidualBox
 
     out = tmp_path / "rbsac"
     recipe.main([*small_run("algorithm=rbsac", "delay=c-4"), "collector.total_frames=200", f"run.out_dir={out}"])
     actor, meta = load_policy(out / "policy.pt")
     assert meta["algorithm"] == "rbsac"
     assert meta["in_dim"] == 37 + 4 * 3 + 1 + 37 + 3  # x_t, the forecast state and the predictor's command
-    assert isinstance(actor.module[0].module, ResidualPrior)
+    assert isinstance(actor.module[0].module, ResidualBox)
     assert torch.load(out / "checkpoint.pt", weights_only=True)["updates"] > 0
     res = evaluate(actor, DelayConfig(**meta["delay"]), "rbsac", episodes=2, seed=5, meta=meta)
     assert 0.0 <= res["success_rate"] <= 1.0 and res["steps_mean"] > 0

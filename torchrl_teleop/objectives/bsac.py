@@ -44,7 +44,7 @@ from torchrl.objectives.value import TD0Estimator
 
 from torchrl_teleop._checks import check_positive
 from torchrl_teleop.algorithms import BSAC_LOSS_ALGORITHMS
-from torchrl_teleop.modules import as_ensemble
+from torchrl_teleop.modules import ResidualBox, as_ensemble
 
 __all__ = ["ALGORITHMS", "BSACLoss", "bsac_keys", "sample_generic", "sample_tanh_gaussian", "tanh_gaussian_parts"]
 
@@ -152,9 +152,23 @@ def tanh_gaussian_parts(actor: ProbabilisticTensorDictSequential):
     return net.module, low, high
 
 
+def residual_box(actor):
+    """The :class:`~torchrl_teleop.modules.ResidualBox` of a ``make_actor(..., residual=True)``
+    actor (a TanhNormal on a box around the input's base command), or None."""
+    mods = list(actor.module) if isinstance(getattr(actor, "module", None), nn.ModuleList) else []
+    if len(mods) != 2 or not isinstance(mods[0], TensorDictModule) or not isinstance(mods[0].module, ResidualBox):
+        return None
+    head = mods[1]
+    if (getattr(head, "distribution_class", None) is not TanhNormal or dict(getattr(head, "distribution_kwargs", {}) or {})
+            or list(getattr(head, "dist_keys", [])) != ["loc", "scale", "low", "high"]):
+        return None
+    return mods[0].module
+
+
 def sample_tanh_gaussian(loc, scale, mid, half, noise):
     """a = mid + half * tanh(loc + scale * noise) and log pi(a): the reparametrised
-    sample of a make_actor policy (BSACLoss's fast path, and ADSACLoss's, VDPOLoss's)."""
+    sample of a make_actor policy (BSACLoss's fast path, and ADSACLoss's, VDPOLoss's).
+    ``mid`` may vary per row (a residual actor's box); ``half`` is one action's (A,)."""
     if noise is None:
         noise = torch.randn_like(loc)
     u = torch.addcmul(loc, scale, noise)
@@ -435,6 +449,10 @@ class BSACLoss(LossModule):
     def _setup_fast_actor(self, actor: ProbabilisticTensorDictSequential) -> None:
         """Detect the standard tanh-Gaussian actor and keep what the fast path needs."""
         self.__dict__["_policy_net"] = None
+        self.__dict__["_residual"] = residual_box(actor)  # a residual actor: its box moves with the input
+        if self._residual is not None:
+            self.__dict__["_policy_net"] = self._residual.net
+            return
         parts = tanh_gaussian_parts(actor)
         if parts is None:
             return
@@ -616,6 +634,9 @@ class BSACLoss(LossModule):
         if net is None:
             return sample_generic(self.actor_network, self._actor_in_key, x)
         loc, scale = net(x)
+        if self._residual is not None:
+            mid, half = self._residual.mid_half(x)
+            return sample_tanh_gaussian(loc, scale, mid, half, noise)
         return sample_tanh_gaussian(loc, scale, self._action_mid, self._action_half, noise)
 
     def read_inputs(self, td: TensorDictBase) -> tuple:
