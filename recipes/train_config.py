@@ -224,7 +224,7 @@ def update_after(cfg: DictConfig) -> int:
 
 def validate(cfg: DictConfig) -> DictConfig:
     """Checks every value up front; raises ValueError naming the key and the allowed values."""
-    from torchrl_teleop.algorithms import BSAC_LOSS_ALGORITHMS, check_algorithm
+    from torchrl_teleop.algorithms import BSAC_LOSS_ALGORITHMS, FORECAST_ALGORITHMS, check_algorithm
     from torchrl_teleop.envs import OBSTACLE_LAYOUTS
 
     unknown = _unknown_keys(cfg)
@@ -233,7 +233,7 @@ def validate(cfg: DictConfig) -> DictConfig:
                          "check the spelling (python recipes/bsac_freefloating.py --cfg job lists every key)")
 
     check_algorithm(cfg.algorithm)
-    if cfg.algorithm in ("pbsac", "rbsac") and cfg.env.name != "freefloating":
+    if cfg.algorithm in FORECAST_ALGORITHMS and cfg.env.name != "freefloating":
         raise ValueError(f"algorithm={cfg.algorithm} forecasts with a model of the FreeFloating robot; env.name={cfg.env.name} "
                          "has none (use algorithm=bsac there)")
     if cfg.logger.backend not in LOGGERS:

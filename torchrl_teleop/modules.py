@@ -196,8 +196,8 @@ class ResidualBox(nn.Module):
 
     def forward(self, x: torch.Tensor):
         loc, scale = self.net(x)
-        u = x[..., -self.act_dim:]
-        return loc, scale, u - self.radius, u + self.radius
+        u, half = self.mid_half(x)
+        return loc, scale, u - half, u + half
 
     def extra_repr(self) -> str:
         return f"base command: the input's last {self.act_dim} values, radius={float(self.radius[0]):g}"
@@ -261,24 +261,19 @@ def make_actor(
         if in_dim <= act_dim:
             raise ValueError(f"residual=True reads the base command from the input's last {act_dim} values; "
                              f"in_dim={in_dim} leaves no state before it")
-        box = TensorDictModule(ResidualBox(net, act_dim), in_keys=[in_key], out_keys=["loc", "scale", "low", "high"])
-        return ProbabilisticActor(
-            box,
-            in_keys=["loc", "scale", "low", "high"],
-            out_keys=[out_key],
-            spec=spec.clone(),
-            distribution_class=TanhNormal,
-            return_log_prob=True,
-            default_interaction_type=InteractionType.RANDOM,
-        )
-    module = TensorDictModule(net, in_keys=[in_key], out_keys=["loc", "scale"])
+        # the box moves with the input: the network's module writes its bounds beside loc and scale
+        dist_keys, bounds = ["loc", "scale", "low", "high"], {}
+        net = ResidualBox(net, act_dim)
+    else:
+        dist_keys, bounds = ["loc", "scale"], {"low": low, "high": high}
+    module = TensorDictModule(net, in_keys=[in_key], out_keys=dist_keys)
     return ProbabilisticActor(
         module,
-        in_keys=["loc", "scale"],
+        in_keys=dist_keys,
         out_keys=[out_key],
         spec=spec.clone(),
         distribution_class=TanhNormal,
-        distribution_kwargs={"low": low, "high": high},
+        distribution_kwargs=bounds,
         return_log_prob=True,
         default_interaction_type=InteractionType.RANDOM,
     )
