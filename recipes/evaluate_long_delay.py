@@ -307,6 +307,24 @@ def _best_learned(summ: dict, scen: str, case: str) -> Optional[tuple[str, dict]
     return min(found, key=lambda cv: (-round(cv[1]["success"], 4), cv[1]["steps"], cv[0]), default=None)
 
 
+def _bar(pred: dict) -> dict:
+    """What a learned policy needs in a mismatch cell against the predictor's ``pred``: ``bar``, in
+    words, and ``reachable``. Where the predictor's success lies strictly between 1 - MARGIN_BAR
+    and 1.00, no policy can meet the bar: a success of 1.00 beats it by less than the margin, and
+    the fewer-steps rule needs the predictor at 1.00 too.
+
+    Example:
+        >>> _bar({"success": 1.0, "steps": 67.2}), _bar({"success": 0.72, "steps": 171}), _bar({"success": 0.94, "steps": 98})
+        ({'bar': '1.00 in < 67.2 steps', 'reachable': True}, {'bar': '>= 0.82', 'reachable': True}, {'bar': 'out of reach', 'reachable': False})
+    """
+    s = round(pred["success"], 4)
+    if s >= 1.0:
+        return {"bar": f"1.00 in < {pred['steps']:.1f} steps", "reachable": True}
+    if round(s + MARGIN_BAR, 4) <= 1.0:
+        return {"bar": f">= {s + MARGIN_BAR:.2f}", "reachable": True}
+    return {"bar": "out of reach", "reachable": False}
+
+
 def targets(rows: list[dict]) -> list[dict]:
     """The issue's targets from the rows: the c-64 nominal bar, then one entry per mismatch case and
     long link (``LONG_LINK`` steps or more) where both a learned policy and the predictor were
@@ -333,7 +351,7 @@ def targets(rows: list[dict]) -> list[dict]:
             faster = round(v["success"], 4) >= 1.0 and round(pred["success"], 4) >= 1.0 and v["steps"] < pred["steps"]
             out.append({"scenario": scen, "case": case, "contender": c, "seeds": len(v["per_seed"]),
                         "success": v["success"], "steps": v["steps"], "predictive": pred["success"],
-                        "predictive_steps": pred["steps"], "margin": margin,
+                        "predictive_steps": pred["steps"], "margin": margin, **_bar(pred),
                         "met": round(margin, 4) >= MARGIN_BAR or faster})
     return out
 
@@ -354,13 +372,18 @@ def targets_markdown(rows: list[dict]) -> str:
     cases = [t for t in ts if t["case"] != "nominal"]
     if cases:
         met = sum(t["met"] for t in cases)
-        L += [f"- mismatch cases: **{met} of {len(cases)} met**", "",
-              "| case | link | best learned (seeds) | success / steps | predictive | margin | met |",
-              "| --- | --- | --- | ---: | ---: | ---: | --- |"]
+        closed = sum(not t["reachable"] for t in cases)
+        L.append(f"- mismatch cases: **{met} of {len(cases)} met**")
+        if closed:
+            L.append(f"- {closed} of the {len(cases)} are out of reach for any policy (bar: out of reach): the predictor's "
+                     f"success lies between {1 - MARGIN_BAR:.2f} and 1.00 there, so a success of 1.00 beats it by less "
+                     f"than {MARGIN_BAR:.1f}, and the fewer-steps rule needs the predictor at 1.00")
+        L += ["", "| case | link | best learned (seeds) | success / steps | predictive | bar | margin | met |",
+              "| --- | --- | --- | ---: | ---: | --- | ---: | --- |"]
         for t in cases:
             label = CASES[t["case"]].label
             L.append(f"| {label} | {t['scenario']} | {t['contender']} ({t['seeds']}) | {t['success']:.2f} / "
-                     f"{t['steps']:.0f} | {t['predictive']:.2f} / {t['predictive_steps']:.0f} | {t['margin']:+.2f} | "
+                     f"{t['steps']:.0f} | {t['predictive']:.2f} / {t['predictive_steps']:.0f} | {t['bar']} | {t['margin']:+.2f} | "
                      + ("**yes**" if t["met"] else "no") + " |")
     L.append("")
     return "\n".join(L)

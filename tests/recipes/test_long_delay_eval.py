@@ -215,10 +215,12 @@ def test_targets_best_learned_by_mean_over_seeds_against_the_predictor():
         # c-16 is shorter than 32 steps, and a case without the predictor has no entry
         _row("c-16", "friction", "predictive", 0.5, 200), _row("c-16", "friction", "bsac", 1.0, 60, 0),
         _row("c-64", "loss0.5", "bsac", 1.0, 100, 0),
+        # the predictor at 0.95: even a 1.00 beats it by less than the margin, and it is not at 1.00
+        _row("c-32", "all_T10", "predictive", 0.95, 98), _row("c-32", "all_T10", "bsac", 1.0, 90, 0),
     ]
     ts = {(t["scenario"], t["case"]): t for t in ld.targets(rows)}
     assert set(ts) == {("c-64", "nominal"), ("c-64", "joint2_T15"), ("c-32", "base30"), ("r-32", "base30"),
-                       ("r-32", "weak0.6")}
+                       ("r-32", "weak0.6"), ("c-32", "all_T10")}
     nom = ts["c-64", "nominal"]
     assert nom["contender"] == "bsac" and nom["seeds"] == 2 and nom["success"] == pytest.approx(0.89) and not nom["met"]
     j = ts["c-64", "joint2_T15"]
@@ -226,8 +228,12 @@ def test_targets_best_learned_by_mean_over_seeds_against_the_predictor():
     assert ts["c-32", "base30"]["met"] and not ts["r-32", "base30"]["met"]
     w = ts["r-32", "weak0.6"]
     assert w["contender"] == "adsac" and w["margin"] == pytest.approx(0.09) and not w["met"]
+    assert (w["bar"], w["reachable"]) == (">= 0.90", True)
+    assert (ts["c-32", "base30"]["bar"], ts["c-32", "base30"]["reachable"]) == ("1.00 in < 67.0 steps", True)
+    a = ts["c-32", "all_T10"]
+    assert not a["met"] and not a["reachable"] and a["bar"] == "out of reach"
     md = ld.targets_markdown(rows)
     assert "- c-64, nominal: bsac (2) 0.89 / 115 steps: missed" in md
-    assert "**2 of 4 met**" in md
-    assert "| joint 2 off 15 of 20 steps | c-64 | bsac (1) | 0.90 / 130 | 0.72 / 170 | +0.18 | **yes** |" in md
+    assert "**2 of 5 met**" in md and "- 1 of the 5 are out of reach for any policy" in md
+    assert "| joint 2 off 15 of 20 steps | c-64 | bsac (1) | 0.90 / 130 | 0.72 / 170 | >= 0.82 | +0.18 | **yes** |" in md
     assert ld.targets_markdown([_row("c-64", "nominal", "predictive", 1.0, 97)]) == ""
