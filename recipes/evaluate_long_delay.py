@@ -383,7 +383,7 @@ def targets_markdown(rows: list[dict]) -> str:
         for t in cases:
             label = CASES[t["case"]].label
             L.append(f"| {label} | {t['scenario']} | {t['contender']} ({t['seeds']}) | {t['success']:.2f} / "
-                     f"{t['steps']:.0f} | {t['predictive']:.2f} / {t['predictive_steps']:.0f} | {t['bar']} | {t['margin']:+.2f} | "
+                     f"{t['steps']:.1f} | {t['predictive']:.2f} / {t['predictive_steps']:.1f} | {t['bar']} | {t['margin']:+.2f} | "
                      + ("**yes**" if t["met"] else "no") + " |")
     L.append("")
     return "\n".join(L)

@@ -235,5 +235,5 @@ def test_targets_best_learned_by_mean_over_seeds_against_the_predictor():
     md = ld.targets_markdown(rows)
     assert "- c-64, nominal: bsac (2) 0.89 / 115 steps: missed" in md
     assert "**2 of 5 met**" in md and "- 1 of the 5 are out of reach for any policy" in md
-    assert "| joint 2 off 15 of 20 steps | c-64 | bsac (1) | 0.90 / 130 | 0.72 / 170 | >= 0.82 | +0.18 | **yes** |" in md
+    assert "| joint 2 off 15 of 20 steps | c-64 | bsac (1) | 0.90 / 130.0 | 0.72 / 170.0 | >= 0.82 | +0.18 | **yes** |" in md
     assert ld.targets_markdown([_row("c-64", "nominal", "predictive", 1.0, 97)]) == ""
