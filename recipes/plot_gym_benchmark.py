@@ -66,8 +66,10 @@ def parse_arm(text: str) -> tuple[str, Path]:
     return label, path
 
 
-def targets(data: dict, ref: dict, suffix: str = "") -> list[str]:
-    """The issue's target lines from ``{env: {algorithm: curves}}``; ``suffix`` names the arm."""
+def targets(data: dict, ref: dict, suffix: str = "", sacas: dict | None = None) -> list[str]:
+    """The issue's target lines from ``{env: {algorithm: curves}}``; ``suffix`` names the arm.
+    ``sacas`` (the grid's HalfCheetah SACAS curves) stands in for an arm without SACAS runs of its
+    own, and the line says so."""
     lines = []
     ip = data.get("InvertedPendulum-v5", {}).get("bsac", {})
     if ip:
@@ -80,7 +82,9 @@ def targets(data: dict, ref: dict, suffix: str = "") -> list[str]:
     if hc.get("bsac"):
         bpql = ref["HalfCheetah-v5"]["curves"]["BPQL"].get("200000")
         b = {s: v.get(200_000) for s, v in hc["bsac"].items()}
-        sa = {s: v.get(200_000) for s, v in hc.get("sacas", {}).items()}
+        own = hc.get("sacas", {})
+        borrowed = not own and bool(sacas)
+        sa = {s: v.get(200_000) for s, v in (sacas if borrowed else own).items()}
         done = [s for s in SEEDS if b.get(s) is not None]
         if done and bpql:
             mean = float(np.mean([b[s] for s in done]))
@@ -92,9 +96,10 @@ def targets(data: dict, ref: dict, suffix: str = "") -> list[str]:
                 above = f"not measured yet (no SACAS run at 200k for seed {', '.join(map(str, missing))})"
             else:
                 above = "yes"
+            whose = " (the default grid's SACAS runs: this arm has none)" if borrowed else ""
             lines.append(f"- HalfCheetah at 200k: BSAC{suffix} {mean:.0f} (mean of {len(done)} seeds) against BPQL's "
-                         f"{bpql:.0f}: {'within' if within else 'not within'} 25%; above SACAS in every seed: "
-                         f"{above}")
+                         f"{bpql:.0f}: {'within' if within else 'not within'} 25%; above SACAS in every seed"
+                         f"{whose}: {above}")
     return lines
 
 
@@ -168,7 +173,8 @@ def main(argv=None) -> dict:
             cells = [("-" if s not in steps or vals.get(str(s)) is None else f"{vals[str(s)]:.0f}")
                      for s in ENVS["HalfCheetah-v5"]]
             md.append(f"| {env_id} | {REF_LABEL[name]}, BPQL's plot | " + " | ".join(cells) + " |")
-    lines = [t for arm, d in by_arm.items() for t in targets(d, ref, f" ({arm})" if arm else "")]
+    grid_sacas = data["HalfCheetah-v5"].get("sacas")
+    lines = [t for arm, d in by_arm.items() for t in targets(d, ref, f" ({arm})" if arm else "", grid_sacas)]
     md += ["", "Targets:", *(lines or ["- no cell trained yet"])]
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=["env", "algorithm", "step", "mean", "min", "max", "seeds", "arm"])
