@@ -330,7 +330,8 @@ def targets(rows: list[dict]) -> list[dict]:
     long link (``LONG_LINK`` steps or more) where both a learned policy and the predictor were
     evaluated. The best learned contender is chosen by its mean success over every seed it has
     (no seed picking); a case is met when it beats the predictor by ``MARGIN_BAR`` or more, or
-    when both reach 1.00 and it needs fewer steps."""
+    when both reach 1.00 and it needs fewer steps. Each mismatch entry also carries :func:`_bar`'s
+    ``bar`` and ``reachable``."""
     summ = summary(rows)
     out = []
     best = _best_learned(summ, "c-64", "nominal")

@@ -66,7 +66,7 @@ def test_an_arm_adds_its_own_series_rows_and_targets(tmp_path):
     # each arm's target from its own cells: the default misses 25%, the arm is within it
     assert "BSAC 2000 (mean of 1 seeds) against BPQL's 3472: not within 25%" in md
     assert "BSAC (orthogonal init) 4000 (mean of 2 seeds) against BPQL's 3472: within 25%" in md
-    # an arm without SACAS runs is held against the default grid's (none yet here), and says so
+    # an arm without SACAS runs is held against the default grid's SACAS seeds once they exist, and says so
     _cell(main, "HalfCheetah-v5", "sacas", 0, {200000: 700})
     _cell(main, "HalfCheetah-v5", "sacas", 1, {200000: 4600})
     md = "\n".join(plot.main([*args, "--arm", f"orthogonal init={ortho}"])["markdown"])
