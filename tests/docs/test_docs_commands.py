@@ -107,15 +107,39 @@ def cfg_job(recipe, args, monkeypatch):
     return code, out.getvalue(), err.getvalue()
 
 
+def _sweep_jobs(args: list[str]) -> list[list[str]]:
+    """The jobs of a ``-m`` line, one per value of each swept ``key=a,b,c`` (the other swept keys
+    at their first value): ``--cfg job`` composes one job, not a sweep. Without ``-m`` the line
+    is its one job."""
+    if "-m" not in args:
+        return [args]
+    swept = {i: a.split("=", 1)[1].split(",") for i, a in enumerate(args)
+             if "=" in a and "," in a.split("=", 1)[1] and not set(a.split("=", 1)[1]) & set("[](){}'\"")}
+    first = [f"{a.split('=', 1)[0]}={swept[i][0]}" if i in swept else a for i, a in enumerate(args)]
+    jobs = [first]
+    for i, values in swept.items():
+        for v in values[1:]:
+            jobs.append([*first[:i], f"{args[i].split('=', 1)[0]}={v}", *first[i + 1:]])
+    return jobs
+
+
+def test_sweep_jobs_split_swept_keys_only():
+    assert _sweep_jobs(["seed=0,1"]) == [["seed=0,1"]]
+    assert _sweep_jobs(["-m", "seed=0,1", "delay=c-16,c-32", "x=[1,2]"]) == [
+        ["-m", "seed=0", "delay=c-16", "x=[1,2]"], ["-m", "seed=1", "delay=c-16", "x=[1,2]"],
+        ["-m", "seed=0", "delay=c-32", "x=[1,2]"]]
+
+
 @pytest.mark.parametrize("script, args", HYDRA)
 def test_recipe_lines_compose(script, args, recipe, monkeypatch):
     if args[-2:] == ["--cfg", "job"]:
         args = args[:-2]
-    code, out, err = cfg_job(recipe, args, monkeypatch)
-    assert code == 0, err
     from torchrl_teleop.env_factory import ALGORITHMS
 
-    assert yaml.safe_load(out)["algorithm"] in ALGORITHMS
+    for job in _sweep_jobs(args):
+        code, out, err = cfg_job(recipe, job, monkeypatch)
+        assert code == 0, f"{' '.join(job)}: {err}"
+        assert yaml.safe_load(out)["algorithm"] in ALGORITHMS
 
 
 class _Parsed(Exception):
