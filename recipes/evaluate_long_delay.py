@@ -44,6 +44,7 @@ import argparse
 import csv
 import io
 import json
+import os
 import shlex
 import sys
 import time
@@ -58,7 +59,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from evaluate_classical import Timed, make_controller  # noqa: E402
 from plot_run import read_run  # noqa: E402
 from run_folder import cell_name  # noqa: E402
-from utils import git_commit  # noqa: E402
+from utils import git_commit, repo_relative  # noqa: E402
 
 from torchrl_teleop.algorithms import deployed_as  # noqa: E402
 from torchrl_teleop.controllers import PredictiveController, RobotModel  # noqa: E402
@@ -221,7 +222,7 @@ def run_evaluate(args, command: str) -> list[dict]:
                 row.update(success_rate=round(res["success_rate"], 4), success_rate_stderr=round(res["success_rate_stderr"], 4),
                            steps_mean=round(res["steps_mean"], 2), steps_std=round(res["steps_std"], 2),
                            return_mean=round(res["return_mean"], 2), us_per_decision=round(timed.us_per_decision(), 1),
-                           wall_s=round(time.time() - t0, 1), source=source)
+                           wall_s=round(time.time() - t0, 1), source=repo_relative(source))
                 rows.append(row)
                 done.add(_key(row))
                 write_rows(csv_path, rows)
@@ -613,7 +614,9 @@ def main(argv=None):
         raise SystemExit(f"--episodes={args.episodes} must be >= 1")
     if Path(args.csv).name != args.csv or not (args.csv.startswith("evaluation") and args.csv.endswith(".csv")):
         raise SystemExit(f"--csv={args.csv!r} must be a file name evaluation*.csv (it goes into --out)")
-    command = shlex.join(["python", "recipes/evaluate_long_delay.py", *(sys.argv[1:] if argv is None else argv)])
+    # paths as the checkout names them: the command reruns from any clone
+    argv = [repo_relative(a) if os.path.isabs(a) else a for a in (sys.argv[1:] if argv is None else argv)]
+    command = shlex.join(["python", "recipes/evaluate_long_delay.py", *argv])
     return run_evaluate(args, command)
 
 

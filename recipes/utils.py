@@ -1,6 +1,7 @@
 """What the scripts under recipes/ share (not part of the library's wheel).
 
 - :func:`git_commit`: the commit a result was made with, for its provenance line;
+  :func:`repo_relative`: a file's path as the result records it (relative to its checkout);
 - the training recipe's plumbing (``bsac_freefloating.py`` holds the loop): the run
   folder (overrides on a stored config, :func:`prepare`: resume, skip or refuse, with
   the folder's lock), csv logs and logger back ends, checkpoints (load, check,
@@ -51,6 +52,25 @@ from train_config import (
 import subprocess
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+def repo_relative(path) -> str:
+    """``path`` relative to the git checkout that holds it (the folder with ``.git``), so that a
+    result names its files the same on every machine; unchanged when it is relative already or
+    lies outside any checkout.
+
+    >>> repo_relative(ROOT / "results" / "long_delay")
+    'results/long_delay'
+    >>> repo_relative("results/x.pt"), repo_relative("/nonexistent/x.pt")
+    ('results/x.pt', '/nonexistent/x.pt')
+    """
+    p = Path(path)
+    if not p.is_absolute():
+        return str(path)
+    for parent in p.parents:
+        if (parent / ".git").exists():
+            return p.relative_to(parent).as_posix() or "."
+    return str(path)
 
 
 def git_commit(*paths: str) -> str:

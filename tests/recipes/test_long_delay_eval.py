@@ -43,11 +43,15 @@ def _cell(root, scenario, alg, seed, delay):
 
 
 def test_evaluate_resume_and_report(tmp_path, monkeypatch):
-    root, out = tmp_path / "grid", tmp_path / "out"
+    (tmp_path / "repo" / ".git").mkdir(parents=True)  # a checkout: results name their files relative to it
+    root, out = tmp_path / "repo" / "grid", tmp_path / "repo" / "out"
     _cell(root, "c-16", "bsac", 0, ld.SCENARIOS["c-16"])
     args = ["evaluate", "--scenarios", "c-16", "--cases", "nominal,weak0.6,joint2_T15", "--episodes", "2",
             "--policies", str(root), "--out", str(out)]
     rows = ld.main(args)
+    assert {r["source"] for r in rows} == {"classical", "grid/c-16/bsac-s0/policy.pt"}
+    command = json.loads((out / "evaluation.json").read_text())["command"]
+    assert "--policies grid --out out" in command and str(tmp_path) not in command
     got = {(r["case"], r["contender"]) for r in rows}
     # the oracle only where the case is a model parameter; the learned cell everywhere; no unfinished cell
     assert got == {(c, k) for c in ("nominal", "weak0.6", "joint2_T15") for k in ("jacobian", "predictive", "bsac")} \
