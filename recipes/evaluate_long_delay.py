@@ -44,7 +44,6 @@ import argparse
 import csv
 import io
 import json
-import os
 import shlex
 import sys
 import time
@@ -615,7 +614,7 @@ def main(argv=None):
     if Path(args.csv).name != args.csv or not (args.csv.startswith("evaluation") and args.csv.endswith(".csv")):
         raise SystemExit(f"--csv={args.csv!r} must be a file name evaluation*.csv (it goes into --out)")
     # paths as the checkout names them: the command reruns from any clone
-    argv = [repo_relative(a) if os.path.isabs(a) else a for a in (sys.argv[1:] if argv is None else argv)]
+    argv = [repo_relative(a) for a in (sys.argv[1:] if argv is None else argv)]
     command = shlex.join(["python", "recipes/evaluate_long_delay.py", *argv])
     return run_evaluate(args, command)
 

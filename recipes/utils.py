@@ -69,7 +69,7 @@ def repo_relative(path) -> str:
         return str(path)
     for parent in p.parents:
         if (parent / ".git").exists():
-            return p.relative_to(parent).as_posix() or "."
+            return p.relative_to(parent).as_posix()
     return str(path)
 
 

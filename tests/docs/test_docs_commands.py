@@ -113,14 +113,10 @@ def _sweep_jobs(args: list[str]) -> list[list[str]]:
     is its one job."""
     if "-m" not in args:
         return [args]
-    swept = {i: a.split("=", 1)[1].split(",") for i, a in enumerate(args)
-             if "=" in a and "," in a.split("=", 1)[1] and not set(a.split("=", 1)[1]) & set("[](){}'\"")}
-    first = [f"{a.split('=', 1)[0]}={swept[i][0]}" if i in swept else a for i, a in enumerate(args)]
-    jobs = [first]
-    for i, values in swept.items():
-        for v in values[1:]:
-            jobs.append([*first[:i], f"{args[i].split('=', 1)[0]}={v}", *first[i + 1:]])
-    return jobs
+    pairs = {i: a.split("=", 1) for i, a in enumerate(args) if "=" in a}
+    swept = {i: (k, v.split(",")) for i, (k, v) in pairs.items() if "," in v and not set(v) & set("[](){}'\"")}
+    first = [f"{swept[i][0]}={swept[i][1][0]}" if i in swept else a for i, a in enumerate(args)]
+    return [first] + [[*first[:i], f"{k}={v}", *first[i + 1:]] for i, (k, values) in swept.items() for v in values[1:]]
 
 
 def test_sweep_jobs_split_swept_keys_only():
