@@ -70,6 +70,7 @@ class EnvSection:
     randomize_faults: bool = False  # training robots draw weak actuators and joint failures (envs.FaultRandomization); run folder <algorithm>-dr
     randomize_friction: bool = False  # with randomize_faults: also unmodelled joint friction (FaultRandomization.friction_prob=0.5); run folder <algorithm>-drf
     max_episode_steps: Optional[int] = None  # FreeFloating's truncation horizon T (training and evaluation); None: the paper's 250
+    w_time: float = 0.0  # FreeFloating: a constant reward per step (negative: a cost of time, paying for a sooner capture); 0: the paper's Eq. 7-10
 
 
 @dataclass
@@ -337,7 +338,8 @@ def validate(cfg: DictConfig) -> DictConfig:
 
 
 #: EnvSection's FreeFloating fields that a Gymnasium or dm_control env refuses when set.
-FREEFLOATING_ONLY = ("obstacles", "terminate_on_collision", "randomize_faults", "randomize_friction", "max_episode_steps")
+FREEFLOATING_ONLY = ("obstacles", "terminate_on_collision", "randomize_faults", "randomize_friction", "max_episode_steps",
+                     "w_time")
 
 
 def check_env_section(cfg: DictConfig) -> None:
@@ -353,6 +355,9 @@ def check_env_section(cfg: DictConfig) -> None:
         if horizon is not None and (isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1):
             raise ValueError(f"env.max_episode_steps must be null (the paper's 250) or an integer >= 1 (env steps), "
                              f"got {horizon!r}")
+        w_time = env.get("w_time", 0.0)
+        if isinstance(w_time, bool) or not isinstance(w_time, (int, float)) or not math.isfinite(w_time):
+            raise ValueError(f"env.w_time must be a finite number (a reward per step; 0: the paper's reward), got {w_time!r}")
         if env.kwargs:
             raise ValueError(f"env.kwargs={dict(env.kwargs)} are a Gymnasium or dm_control env's arguments; FreeFloating's "
                              "options are the other env.* keys (env.obstacles, env.c_obs, ...)")

@@ -90,6 +90,7 @@ class FreeFloatingEnvConfig(EnvConfig):
     w4: float = -0.1
     C: float = 100.0
     C_obs: float = -1.0
+    w_time: float = 0.0
     success_threshold: float = 0.05
     max_episode_steps: int = 250
     frame_skip: int = 10

@@ -10,6 +10,7 @@ from torchrl.envs.utils import check_env_specs
 
 from torchrl_teleop.envs import FreeFloatingEnv, FreeFloatingGymEnv, FreeFloatingSim, SimConfig, rotmat_to_rpy
 from torchrl_teleop.envs.scripted import scripted_action
+from torchrl_teleop.envs._sim import RewardWeights
 
 
 def make_env(**kw):
@@ -203,6 +204,31 @@ def test_reward_matches_equations_by_hand():
         expected = r_task + r_con + r_term
         torch.testing.assert_close(td["next", "reward"].squeeze(-1).double(), expected, atol=1e-4, rtol=1e-5)
         torch.testing.assert_close(td["next", "r_task"].squeeze(-1).double(), r_task, atol=1e-4, rtol=1e-5)
+
+
+def test_time_reward_shifts_every_step_and_nothing_else():
+    """``w_time`` adds the same constant to every step's reward, the capture step
+    included; the physics, the reward terms and the capture are those of the paper's env."""
+    plain, timed = FreeFloatingEnv(num_envs=2, seed=3), FreeFloatingEnv(num_envs=2, seed=3, w_time=-0.7)
+    plain.reset(), timed.reset()
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(5):
+        a = torch.rand(2, 3, generator=gen) - 0.5
+        p, t = plain.step(TensorDictLike(a, plain))["next"], timed.step(TensorDictLike(a, timed))["next"]
+        torch.testing.assert_close(t["observation"], p["observation"], rtol=0, atol=0)
+        for key in ("r_task", "r_constraint", "r_terminal", "success"):
+            torch.testing.assert_close(t[key], p[key], rtol=0, atol=0)
+        torch.testing.assert_close(t["reward"] - p["reward"], torch.full_like(p["reward"], -0.7), rtol=0, atol=1e-5)
+    sim = FreeFloatingSim(SimConfig(num_envs=1, reward=RewardWeights(w_time=-2.0)), seed=0)
+    sim.reset()
+    for _ in range(250):  # the capture step pays C and the time reward together
+        out = sim.step(scripted_action(sim))
+        if out["success"].all():
+            break
+    assert out["success"].all()
+    assert out["reward"][0] == pytest.approx(out["r_task"][0] + out["r_constraint"][0] + 100.0 - 2.0)
+    with pytest.raises(ValueError, match="w_time"):
+        FreeFloatingEnv(w_time=float("nan"))
 
 
 def TensorDictLike(action, env):

@@ -85,6 +85,8 @@ def test_recipe_trains_resumes_and_evaluates(tmp_path, algorithm, recipe, evalua
         (["env.c_obs=nan"], "env.c_obs"),
         (["env.obstacles=true", "env.obstacle_layout=ring"], "env.obstacle_layout"),
         (["env.max_episode_steps=0"], "env.max_episode_steps"),
+        (["env.w_time=nan"], "env.w_time"),
+        (["env.name=gym", "env.id=Pendulum-v1", "env.w_time=-1"], "env.w_time"),
         (["env.name=gym", "env.id=Pendulum-v1", "env.max_episode_steps=50"], "env.kwargs.max_episode_steps"),
         (["optim.utd=nan"], "optim.utd"),
         (["optim.lr=nan"], "optim.lr"),
@@ -190,15 +192,16 @@ def test_resume_without_checkpoint_is_an_error(tmp_path, recipe):
 
 
 def test_recipe_obstacle_task_uses_c_obs(tmp_path, recipe):
-    """env.c_obs reaches the training env's reward and is stored with the policy."""
+    """env.c_obs and env.w_time reach the training env's reward and are stored with the policy."""
     out = tmp_path / "obs"
-    recipe.main(["env.obstacles=true", "env.c_obs=-7", "collector.total_frames=150", f"run.out_dir={out}", *SMALL])
+    recipe.main(["env.obstacles=true", "env.c_obs=-7", "env.w_time=-0.5", "collector.total_frames=150",
+                 f"run.out_dir={out}", *SMALL])
     from torchrl_teleop.experiment import load_policy
 
     rows = _rows(out / "metrics.csv")
     assert 0.0 <= float(rows[-1]["eval_collision"]) <= 1.0
     _, loaded = load_policy(out / "policy.pt")
-    assert loaded["env_kwargs"] == {"obstacles": "side", "C_obs": -7.0, "max_episode_steps": 50}  # the task as trained
+    assert loaded["env_kwargs"] == {"obstacles": "side", "C_obs": -7.0, "max_episode_steps": 50, "w_time": -0.5}  # the task as trained
 
 
 class _Boom:

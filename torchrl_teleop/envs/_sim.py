@@ -55,6 +55,9 @@ class RewardWeights:
     w4: float = -0.1
     C: float = 100.0
     C_obs: float = -1.0
+    # Not the paper's: a constant reward paid at every step (negative: a cost of time, so
+    # that a sooner capture pays more than the discount alone makes it). 0: Eq. 7-10.
+    w_time: float = 0.0
 
 
 @dataclass
@@ -344,7 +347,7 @@ class FreeFloatingSim:
         r_constraint = w.w3 * np.linalg.norm(action - self.prev_action, axis=-1) + w.w4 * (v_e + v_b) + collision * w.C_obs
         r_terminal = (success & (self.steps <= self.cfg.max_episode_steps)) * w.C
         return {
-            "reward": r_task + r_constraint + r_terminal,
+            "reward": r_task + r_constraint + r_terminal + w.w_time,
             "r_task": r_task,
             "r_constraint": r_constraint,
             "r_terminal": r_terminal,

@@ -47,6 +47,10 @@ class FreeFloatingEnv(EnvBase):
             unbatched env (batch_size ``[]``), an int N gives batch_size ``[N]``.
         w1, w2, w3, w4, C, C_obs: reward weights of Eq. 7-10 (the paper's values by
             default). ``C_obs`` only acts when ``obstacles`` are present.
+        w_time: a constant reward added at every step, the capture step included (0, the
+            paper's reward). Negative values charge for time: each step a capture comes
+            sooner then pays ``-w_time`` more than the discounted ``C`` alone; success and
+            the capture step are measured as before.
         success_threshold: capture distance in metres (0.05).
         max_episode_steps: truncation horizon T (250).
         frame_skip, timestep, integrator: physics settings (10, 0.004 s, ``"RK4"``).
@@ -102,6 +106,7 @@ class FreeFloatingEnv(EnvBase):
         w4: float = -0.1,
         C: float = 100.0,
         C_obs: float = -1.0,
+        w_time: float = 0.0,
         success_threshold: float = 0.05,
         max_episode_steps: int = 250,
         frame_skip: int = 10,
@@ -152,7 +157,7 @@ class FreeFloatingEnv(EnvBase):
             obstacle_clearance=obstacle_clearance,
             terminate_on_collision=bool(terminate_on_collision),
             physics_threads=physics_threads,
-            reward=RewardWeights(w1, w2, w3, w4, C, C_obs),
+            reward=RewardWeights(w1, w2, w3, w4, C, C_obs, w_time),
         )
         self.cfg.validate()  # every argument is checked before the models are built
         batch_size = torch.Size([]) if num_envs is None else torch.Size([num_envs])

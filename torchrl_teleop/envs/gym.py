@@ -28,7 +28,7 @@ class FreeFloatingGymEnv(gym.Env):
     Same simulator, state, reward and reset distribution as
     :class:`~torchrl_teleop.envs.FreeFloatingEnv`, and the same keyword arguments but
     ``num_envs``, ``seed`` and ``device`` (see :data:`ENV_ARGS`): the mode, the reward
-    weights ``w1..w4, C, C_obs``, ``obstacles`` (``True``, a layout name, or
+    weights ``w1..w4, C, C_obs, w_time``, ``obstacles`` (``True``, a layout name, or
     ``(dx, dy, dz, radius)`` spheres), the physics and reset settings. ``info`` carries
     ``distance``, ``success``, ``collision`` and the reward terms (at reset: the
     same keys, with zero reward terms).
