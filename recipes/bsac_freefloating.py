@@ -118,7 +118,7 @@ def train(cfg: DictConfig, out: Path, resume: bool) -> dict:
         env_kwargs["terminate_on_collision"] = True
     if cfg.env.get("max_episode_steps") is not None:  # (a config stored before the option has no key)
         env_kwargs["max_episode_steps"] = int(cfg.env.max_episode_steps)
-    if cfg.env.get("w_time", 0.0):  # (absent from a config stored before the option; 0 keeps the paper's kwargs)
+    if cfg.env.w_time:  # 0, the paper's reward, adds no argument (the policy's env_kwargs stay as before)
         env_kwargs["w_time"] = float(cfg.env.w_time)
     # env.name=gym | dm_control: the Gymnasium id / dm_control task env.id, env.kwargs its
     # arguments (gym.make's, the task's), through the same delay stack and loss.

@@ -316,6 +316,8 @@ def validate(cfg: DictConfig) -> DictConfig:
         _bad("env.obstacle_layout", cfg.env.obstacle_layout, str(list(OBSTACLE_LAYOUTS)))
     if not (math.isfinite(cfg.env.c_obs) and cfg.env.c_obs <= 0):
         raise ValueError(f"env.c_obs is a penalty and must be a finite number <= 0, got {cfg.env.c_obs}")
+    if not math.isfinite(cfg.env.w_time):
+        raise ValueError(f"env.w_time must be a finite number (a reward per step; 0: the paper's reward), got {cfg.env.w_time}")
     # The first update happens when a batch completes init_random_frames and the buffer
     # holds a training batch; a budget that never gets there trains nothing.
     fpb = cfg.collector.frames_per_batch
@@ -355,9 +357,6 @@ def check_env_section(cfg: DictConfig) -> None:
         if horizon is not None and (isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1):
             raise ValueError(f"env.max_episode_steps must be null (the paper's 250) or an integer >= 1 (env steps), "
                              f"got {horizon!r}")
-        w_time = env.get("w_time", 0.0)
-        if isinstance(w_time, bool) or not isinstance(w_time, (int, float)) or not math.isfinite(w_time):
-            raise ValueError(f"env.w_time must be a finite number (a reward per step; 0: the paper's reward), got {w_time!r}")
         if env.kwargs:
             raise ValueError(f"env.kwargs={dict(env.kwargs)} are a Gymnasium or dm_control env's arguments; FreeFloating's "
                              "options are the other env.* keys (env.obstacles, env.c_obs, ...)")
