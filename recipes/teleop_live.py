@@ -126,6 +126,11 @@ def report(res: dict) -> None:
         ip = res["in_process"]
         print(f"in-process (same initial states): success rate {ip['success_rate']:.2f}, steps {ip['steps_mean']:.1f}"
               f" +/- {ip['steps_std']:.1f}; same outcome in {res['paired_agreement']['same_outcome']:.2f} of the episodes")
+    kept = [e for e in res["per_episode"] if e.get("on_model_steps") is not None]
+    if kept:
+        whole = sum(e["on_model_steps"] == e["steps"] for e in kept)
+        print(f"episodes on the model's ticks throughout (every packet used at the tick the transforms say): "
+              f"{whole} of {len(kept)}")
     for name in ("downlink", "uplink"):
         d = res[name]
         print(f"{name}: sent {d['sent']}, delivered {d['delivered']}, late {d['late']}, lost {d['lost']}, "

@@ -27,7 +27,7 @@ import time
 from ._net import LOOPBACK, quantiles
 from .model import LinkConfig, paired_draws
 
-__all__ = ["run_live", "summarize_live"]
+__all__ = ["on_model_steps", "run_live", "summarize_live"]
 
 
 def _child(target, cfg, events, stop):
@@ -153,6 +153,63 @@ def _dist(values, scale=1.0):
     return {k: (v * scale if k != "n" else v) for k, v in quantiles(values).items()}
 
 
+def _held(arrivals, ticks: int) -> list[int]:
+    """The newest step stamp held at each tick (-1 before anything), from
+    ``(step, tick used at)`` pairs: what the receiver's HoldLast holds."""
+    by_tick = [-1] * ticks
+    for k, t in arrivals:
+        if 0 <= t < ticks:
+            by_tick[t] = max(by_tick[t], k)
+    held, cur = [], -1
+    for k in by_tick:
+        cur = max(cur, k)
+        held.append(cur)
+    return held
+
+
+def on_model_steps(robot_rec: dict, agent_rec: dict | None, model_n: dict) -> int:
+    """How many of an episode's first robot ticks ran exactly as the link model says.
+
+    At each tick the robot must hold the command, and the agent the telemetry,
+    that the model's delays give (packet ``k`` with model delay ``n`` used at
+    tick ``k + n``, lost ones never): then the live episode is, tick for tick,
+    the in-process one. The first tick where either side held something else
+    (a packet used late because a process or the relay ran behind) ends the
+    prefix; a tick off on the agent's side reaches the robot ``n_up`` ticks
+    later at the soonest (the smallest uplink delay of the episode). Past the
+    prefix the two runs may part; before it they may not.
+
+    ``robot_rec``, ``agent_rec``: the episode's logs (their ``arrivals``:
+    ``(step, tick used at, one-way delay)``); ``model_n``: ``(direction,
+    episode, step) -> n`` (``None``: lost), the relay's log.
+
+    Example (c-6, the command of step 7 used a tick late, at 11):
+        >>> n = {("up", 0, k): 3 for k in range(20)} | {("down", 0, k): 3 for k in range(20)}
+        >>> robot = {"episode": 0, "steps": 20, "arrivals": [(k, k + 3 + (k == 7), 0.0) for k in range(17)]}
+        >>> agent = {"episode": 0, "decisions": 20, "arrivals": [(k, k + 3, 0.0) for k in range(17)]}
+        >>> on_model_steps(robot, agent, n)
+        10
+        >>> agent["arrivals"][2] = (2, 6, 0.0)   # telemetry of step 2 used at 6, not 5: the robot sees it at 8
+        >>> on_model_steps(robot, agent, n)
+        8
+    """
+    ep, ticks = robot_rec["episode"], int(robot_rec["steps"])
+
+    def first_off(which, live_arrivals, n_ticks):
+        model = [(k, k + n) for (w, e, k), n in model_n.items() if w == which and e == ep and n is not None]
+        live, want = _held([(a[0], a[1]) for a in live_arrivals], n_ticks), _held(model, n_ticks)
+        return next((t for t in range(n_ticks) if live[t] != want[t]), None)
+
+    off = [first_off("up", robot_rec["arrivals"], ticks)]
+    if agent_rec is None:
+        return 0
+    up = [n for (w, e, _), n in model_n.items() if w == "up" and e == ep and n is not None]
+    t_agent = first_off("down", agent_rec["arrivals"], int(agent_rec["decisions"]))
+    if t_agent is not None:
+        off.append(t_agent + (min(up) if up else 0))
+    return min([t for t in off if t is not None] + [ticks])
+
+
 def summarize_live(out: dict, link: LinkConfig, policy: str) -> dict:
     """The summary of a run's logs (see ``recipes/teleop_live.py`` for the fields)."""
     robot = sorted(out["robot"], key=lambda r: r["episode"])
@@ -169,11 +226,13 @@ def summarize_live(out: dict, link: LinkConfig, policy: str) -> dict:
         "steps_std": math.sqrt(sum((s - mean) ** 2 for s in steps) / n) if n else float("nan"),
         "return_mean": sum(r["return"] for r in robot) / n if n else float("nan"),
         "collision_rate": sum(r["collision"] for r in robot) / n if n else float("nan"),
-        "per_episode": [{"episode": r["episode"], "success": r["success"], "steps": r["steps"]} for r in robot],
     }
     relay = out.get("relay") or {}
     log = relay.get("log") or []
     model_n = {(w, e, s): m for (w, e, s, m) in log}
+    res["per_episode"] = [{"episode": r["episode"], "success": r["success"], "steps": r["steps"],
+                           "on_model_steps": on_model_steps(r, agent.get(r["episode"]), model_n) if log else None}
+                          for r in robot]
     T = link.period
     for which, name, rx_logs in (("down", "downlink", [agent[r["episode"]] for r in robot if r["episode"] in agent]),
                                  ("up", "uplink", robot)):
