@@ -130,6 +130,7 @@ def _rows(path):
 @pytest.mark.parametrize("env, algorithm", [
     (["env.name=gym", "env.id=InvertedPendulum-v5", "delay.total=9", "delay.obs=5"], "bsac"),
     (["env.name=dm_control", "env.id=cartpole/swingup", "+env.kwargs.time_limit=1", "delay.total=4"], "sacas"),
+    (["env.name=gym", "env.id=InvertedPendulum-v5", "delay.total=9", "delay.obs=5"], "mapping"),
 ])
 def test_recipe_trains_on_gym_and_dm_control(tmp_path, recipe, evaluate_script, env, algorithm):
     out = tmp_path / "run"
@@ -141,14 +142,21 @@ def test_recipe_trains_on_gym_and_dm_control(tmp_path, recipe, evaluate_script, 
     assert "eval_success" not in rows[0] and "train_success" not in _rows(out / "train_metrics.csv")[0]
     assert all(r["eval_return"] != "" for r in rows) and rows[-1]["loss_qvalue"] != ""
     ckpt = torch.load(out / "checkpoint.pt", weights_only=True)
-    assert ckpt["updates"] == 100 and ckpt["buffer"]["next"]["applied_action"].shape == (200, 1)
+    assert ckpt["updates"] == 100
+    if algorithm == "mapping":  # actor and critic on the late observation (the pendulum's 4 values), its own action
+        buf = ckpt["buffer"]
+        assert buf["observation"].shape == buf["next"]["observation"].shape == (200, 4)
+        assert buf["action"].shape == (200, 1) and "belief" not in buf and "applied_action" not in buf["next"]
+    else:
+        assert ckpt["buffer"]["next"]["applied_action"].shape == (200, 1)
     if algorithm == "bsac":  # the critic reads the privileged belief: 4 values (qpos, qvel) of the pendulum
         assert ckpt["buffer"]["belief"].shape == ckpt["buffer"]["next"]["belief"].shape == (200, 4)
-    else:  # SACAS: the critic reads the augmented state, 5 observed + 4 commands + age
+    if algorithm == "sacas":  # the critic reads the augmented state, 5 observed + 4 commands + age
         assert ckpt["buffer"]["next"]["decision_augmented"].shape == (200, 10)
     assert (out / "policy_best.pt").exists()  # the best return so far
     actor, meta = load_policy(out / "policy.pt")
     assert meta["env"] == policy_env(meta) and meta["env"]["id"] == env[1].split("=")[1]
+    assert meta["algorithm"] == algorithm
     # the actor's box is the env's (InvertedPendulum: [-3, 3]; cartpole: [-1, 1]), not FreeFloating's
     assert _bounds(actor) == (([-3.0], [3.0]) if "gym" in env[0] else ([-1.0], [1.0]))
     if "gym" not in env[0]:
