@@ -412,8 +412,9 @@ def to_png(rows: list[dict]) -> bytes:
                 if v is not None:
                     xs.append(i)
                     ys.append(v["success"])
-                    lo.append(v["success"] - v["min"])
-                    hi.append(v["max"] - v["success"])
+                    # the mean of equal seeds can round past them (3 x 0.99 / 3 > 0.99): bars are never negative
+                    lo.append(max(0.0, v["success"] - v["min"]))
+                    hi.append(max(0.0, v["max"] - v["success"]))
             if xs:
                 ax.errorbar(xs, ys, yerr=[lo, hi], marker="o", ms=4, capsize=2, label=c, color=f"C{k}",
                             ls="--" if c in CLASSICAL else "-")

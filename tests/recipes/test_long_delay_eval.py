@@ -241,3 +241,14 @@ def test_targets_best_learned_by_mean_over_seeds_against_the_predictor():
     assert "**2 of 5 met**" in md and "- 1 of the 5 are out of reach for any policy" in md
     assert "| joint 2 off 15 of 20 steps | c-64 | bsac (1) | 0.90 / 130.0 | 0.72 / 170.0 | >= 0.82 | +0.18 | **yes** |" in md
     assert ld.targets_markdown([_row("c-64", "nominal", "predictive", 1.0, 97)]) == ""
+
+
+def test_figure_draws_seeds_whose_mean_rounds_past_them():
+    """Three seeds at 0.99 average to a float just below 0.99: the figure's min-max
+    bars must not come out negative (matplotlib refuses them)."""
+    rows = [_row("c-64", "nominal", "predictive", 1.0, 97)]
+    rows += [_row("c-64", "nominal", "adsac", 0.99, 113, s) for s in range(3)]
+    rows += [_row("c-32", "nominal", "adsac", 0.7, 90, s) for s in range(3)]
+    summ = ld.summary(rows)
+    assert summ["c-64", "nominal", "adsac"]["success"] < 0.99 == summ["c-64", "nominal", "adsac"]["min"]
+    assert ld.to_png(rows)[:4] == b"\x89PNG"
