@@ -193,20 +193,22 @@ def on_model_steps(robot_rec: dict, agent_rec: dict | None, model_n: dict) -> in
         >>> on_model_steps(robot, agent, n)
         8
     """
+    if agent_rec is None:
+        return 0
     ep, ticks = robot_rec["episode"], int(robot_rec["steps"])
+    model = {"up": [], "down": []}  # (step, the tick the model uses it at), this episode's delivered packets
+    for (w, e, k), n in model_n.items():
+        if e == ep and n is not None:
+            model[w].append((k, k + n))
 
     def first_off(which, live_arrivals, n_ticks):
-        model = [(k, k + n) for (w, e, k), n in model_n.items() if w == which and e == ep and n is not None]
-        live, want = _held([(a[0], a[1]) for a in live_arrivals], n_ticks), _held(model, n_ticks)
+        live, want = _held([(a[0], a[1]) for a in live_arrivals], n_ticks), _held(model[which], n_ticks)
         return next((t for t in range(n_ticks) if live[t] != want[t]), None)
 
     off = [first_off("up", robot_rec["arrivals"], ticks)]
-    if agent_rec is None:
-        return 0
-    up = [n for (w, e, _), n in model_n.items() if w == "up" and e == ep and n is not None]
     t_agent = first_off("down", agent_rec["arrivals"], int(agent_rec["decisions"]))
     if t_agent is not None:
-        off.append(t_agent + (min(up) if up else 0))
+        off.append(t_agent + min((t - k for k, t in model["up"]), default=0))
     return min([t for t in off if t is not None] + [ticks])
 
 
