@@ -15,6 +15,7 @@ history K covers; a link that needs more is refused before any episode.
     python recipes/evaluate.py results/bsac_d6_obstacles_policy.pt --obstacles 1 --obstacle-layout beyond
     python recipes/evaluate.py POLICY --terminate-on-collision 0   # count contacts without ending the episode
     python recipes/evaluate.py runs/HalfCheetah-v5/bsac-d9-o5-jo0-ja0-s0 --episodes 10   # a Gymnasium policy
+    python recipes/evaluate.py runs/vdpo-c-64-s0 --reference                       # VDPO's reference policy, delay-free
 
 Prints the success rate (with its standard error; on FreeFloating, the one env that
 defines success), the steps, the mean return on a Gymnasium or dm_control task and, with
@@ -45,7 +46,7 @@ from torchrl_teleop.experiment import (
     evaluate,
     load_policy,
 )
-from torchrl_teleop.policies import policy_env
+from torchrl_teleop.policies import export_reference_policy, policy_env
 
 
 def parse_args(argv=None):
@@ -68,6 +69,9 @@ def parse_args(argv=None):
     p.add_argument("--terminate-on-collision", type=int, choices=(0, 1),
                    help="with obstacles: 1 ends an episode at the first contact, 0 lets it go on "
                         "(default: as the policy was trained)")
+    p.add_argument("--reference", action="store_true",
+                   help="with a VDPO run folder (or its checkpoint.pt): evaluate the reference policy its checkpoint "
+                        "holds (delay-free, on the true state), written first as reference_policy.pt in the folder")
     p.add_argument("--threads", type=int, default=1, help='torch threads')
     return p.parse_args(argv)
 
@@ -139,6 +143,12 @@ def main(argv=None) -> dict:
         if not parent.is_dir() or not os.access(parent, os.W_OK):
             raise ValueError(f"--json {args.json}: the folder {parent} does not exist or is not writable")
     torch.set_num_threads(args.threads)
+    if args.reference:
+        if args.policy is None:
+            raise ValueError("--reference needs a VDPO run folder (or its checkpoint.pt), not --name")
+        src = Path(args.policy)
+        args.policy = str(export_reference_policy(src if src.is_dir() else src.parent))
+        print(f"{src}: VDPO's reference policy written to {args.policy}")
     args.policy = resolve_policy(args.policy, args.name)
     actor, meta = load_policy(args.policy)
     algorithm = meta["algorithm"]

@@ -66,3 +66,36 @@ def test_the_algorithm_list_names_the_new_losses():
     assert validate(compose_config(["algorithm=vdpo"])).algorithm == "vdpo"
     with pytest.raises(ValueError, match="adsac.*vdpo"):
         validate(compose_config(["algorithm=ppo"]))
+
+
+def test_vdpo_reference_policy_is_exported_from_the_checkpoint(tmp_path, recipe):
+    """The reference actor of the checkpoint becomes a delay-free "sac" policy file with the same
+    weights, evaluated undelayed by recipes/evaluate.py --reference; other runs are refused."""
+    from torchrl_teleop.policies import export_reference_policy
+
+    out = tmp_path / "vdpo"
+    recipe.main(["algorithm=vdpo", "collector.total_frames=200", f"run.out_dir={out}", *SMALL])
+    path = export_reference_policy(out / "checkpoint.pt")
+    assert path == out / "reference_policy.pt"
+    actor, meta = load_policy(path)
+    assert meta["algorithm"] == "sac" and meta["in_dim"] == 37 and meta["reference_of"] == "vdpo"
+    assert meta["delay"]["delay"] == 0 and meta["frames"] == 200
+    ckpt = torch.load(out / "checkpoint.pt", weights_only=True)["loss"]
+    ref = {k.removeprefix("reference_sac.actor_network."): v for k, v in ckpt.items()
+           if k.startswith("reference_sac.actor_network.")}
+    got = actor.state_dict()
+    assert set(got) == set(ref) and all(torch.equal(got[k], ref[k]) for k in ref)
+    # ... and not the delayed actor's weights (a wrong prefix would still load: both are 2x32 MLPs)
+    delayed = load_policy(out / "policy.pt")[0].state_dict()
+    assert not torch.equal(next(iter(delayed.values())), next(iter(got.values())))
+    evaluate_recipe = load_recipe("evaluate")
+    res = evaluate_recipe.main([str(out), "--reference", "--episodes", "2", "--seed", "31337"])
+    assert res["algorithm"] == "sac" and res["delay"] is None and res["policy"] == str(path)
+    direct = evaluate(actor, DelayConfig(0), "sac", episodes=2, seed=31337, env_kwargs=meta["env_kwargs"])
+    assert res["success_rate"] == direct["success_rate"] and res["steps_mean"] == direct["steps_mean"]
+    bsac = tmp_path / "bsac"
+    recipe.main(["algorithm=bsac", "collector.total_frames=150", f"run.out_dir={bsac}", *SMALL])
+    with pytest.raises(ValueError, match=r"run=.*'bsac'.*allowed values: \['vdpo'\]"):
+        export_reference_policy(bsac)
+    with pytest.raises(ValueError, match="no checkpoint.pt"):
+        export_reference_policy(tmp_path)
