@@ -175,6 +175,8 @@ def train(cfg: DictConfig, out: Path, resume: bool) -> dict:
         second = init_(make_actor("belief", critic_dim, act_spec, hidden=hidden).to(device))
         loss = getattr(objectives, own_loss)(actor, second, critic, action_spec=act_spec, gamma=cfg.optim.gamma,
                                              alpha_init=cfg.optim.alpha_init, target_entropy=target_entropy).to(device)
+        if n_step > 1:  # VDPO (validate refuses AD-SAC): n-step targets for the reference critic
+            loss.set_keys(discount="discount")
         updater = objectives.LossUpdater(loss, lr=cfg.optim.lr, actor_lr=actor_lr, tau=cfg.optim.tau)
     else:
         loss = BSACLoss(actor, critic, action_spec=act_spec, gamma=cfg.optim.gamma, alpha_init=cfg.optim.alpha_init,
@@ -211,7 +213,7 @@ def train(cfg: DictConfig, out: Path, resume: bool) -> dict:
             shipped.load_state_dict(ckpt["actor_polyak"])
         online_params, shipped_params = list(actor.parameters()), list(shipped.parameters())
     specs = row_specs(env, store_keys)
-    if n_step > 1:  # n_step_rows' discount, one float per row (BSACLoss only: validate refuses the others)
+    if n_step > 1:  # n_step_rows' discount, one float per row (BSACLoss and VDPO: validate refuses the others)
         specs[("discount",)] = ((1,), torch.float32)
     check_memory(f"buffer.size={cfg.buffer.size}",
                  cfg.buffer.size * sum(math.prod(sh) * dt.itemsize for sh, dt in specs.values()))

@@ -92,7 +92,7 @@ class OptimSection:
     update_after: Optional[int] = None  # env frames before the first update; None: collector.init_random_frames (a smaller value updates while still acting at random, as BPQL does from 1k)
     actor_warmup: int = 0  # first updates that train the critic only (actor and alpha frozen): fine-tuning from run.init_policy
     target_entropy: Optional[float] = None  # the temperature's entropy target; None: "auto", -dim(A) (-3 on FreeFloating)
-    n_step: int = 1  # n-step targets (objectives.nstep): rewards summed over up to n steps of an episode; 1: the paper's one-step target (BSAC, SACAS, Mapping, SAC)
+    n_step: int = 1  # n-step targets (objectives.nstep): rewards summed over up to n steps of an episode; 1: the paper's one-step target (BSAC, SACAS, Mapping, SAC; VDPO: its reference critic)
     actor_polyak: float = 0.0  # > 0: evaluate and ship a Polyak average of the actor (rho per update: avg = rho avg + (1 - rho) actor); 0: the actor itself
     crossq: bool = False  # CrossQ's critics (batch-normalised, no target network; objectives.BSACLoss(crossq=True)); BSACLoss's algorithms only
     actor_every: int = 1  # the actor and the temperature step on every n-th update only (policy delay; CrossQ: 3); BSACLoss's algorithms only
@@ -295,9 +295,10 @@ def validate(cfg: DictConfig) -> DictConfig:
     if not (math.isfinite(cfg.optim.actor_polyak) and 0 <= cfg.optim.actor_polyak < 1):
         raise ValueError(f"optim.actor_polyak must be in [0, 1) (0: ship the actor itself; e.g. 0.999), "
                          f"got {cfg.optim.actor_polyak}")
-    if cfg.optim.n_step > 1 and cfg.algorithm not in BSAC_LOSS_ALGORITHMS:
-        raise ValueError(f"optim.n_step={cfg.optim.n_step} applies to the algorithms of BSACLoss only; allowed "
-                         f"algorithms: {list(BSAC_LOSS_ALGORITHMS)} (algorithm={cfg.algorithm} takes optim.n_step=1)")
+    n_step_algorithms = [*BSAC_LOSS_ALGORITHMS, "vdpo"]  # VDPO: its reference critic's targets
+    if cfg.optim.n_step > 1 and cfg.algorithm not in n_step_algorithms:
+        raise ValueError(f"optim.n_step={cfg.optim.n_step} applies to the algorithms of BSACLoss and to VDPO only; allowed "
+                         f"algorithms: {n_step_algorithms} (algorithm={cfg.algorithm} takes optim.n_step=1)")
     if not (math.isfinite(cfg.optim.adam_beta1) and 0 <= cfg.optim.adam_beta1 < 1):
         raise ValueError(f"optim.adam_beta1 must be in [0, 1) (Adam's first-moment decay; 0.9 by default, CrossQ 0.5), "
                          f"got {cfg.optim.adam_beta1}")

@@ -117,7 +117,7 @@ def _encode(actor, x):
     return h
 
 
-def _by_hand(loss, td, noise):
+def _by_hand(loss, td, noise, discount=None):
     online = dict(loss.qvalue_network.named_parameters())
     target = {k: v for k, v in loss.target_qvalue_network_params.items()}
     nets = range(2)
@@ -131,7 +131,8 @@ def _by_hand(loss, td, noise):
     with torch.no_grad():
         an, lpn = _sample(ref, sn, noise[1])
         qn = torch.stack([_q(target, i, sn, an) for i in nets]).min(0).values
-        y = r + loss.gamma * not_term * (qn - alpha * lpn)
+        g = loss.gamma if discount is None else discount
+        y = r + g * not_term * (qn - alpha * lpn)
     loss_q = sum((0.5 * (_q(online, i, s, u) - y) ** 2) @ w for i in nets)
     a1, lp1 = _sample(ref, s, noise[0])
     loss_ref = (alpha * lp1 - torch.stack([_q(online, i, s, a1) for i in nets]).min(0).values) @ w
@@ -162,6 +163,48 @@ def test_losses_match_the_equations_by_hand():
         torch.testing.assert_close(out[k].detach(), ref[k].detach(), msg=k)
     torch.testing.assert_close(out["alpha"], torch.tensor(0.3))
     torch.testing.assert_close(loss.predict_belief(td["next", "decision_augmented"]), ref["s_hat"])
+
+
+def test_n_step_discount_enters_the_reference_target_only():
+    """set_keys(discount=...): the reference critic bootstraps with each row's discount; the
+    other terms do not read it; a missing discount is a KeyError naming it."""
+    loss, td, noise = _make_loss(), _make_td(), _noise()
+    plain = loss(td.clone(), noise=noise)
+    loss.set_keys(discount="discount")
+    assert "discount" in loss.in_keys
+    with pytest.raises(KeyError, match="discount"):
+        loss(td.clone(), noise=noise)
+    same = loss(td.clone().set("discount", torch.full((BATCH, 1), loss.gamma)), noise=noise)
+    for k in LOSSES:
+        torch.testing.assert_close(same[k], plain[k], msg=k)
+    disc = torch.linspace(0.2, 0.9, BATCH)
+    out = loss(td.clone().set("discount", disc[:, None]), noise=noise)
+    ref = _by_hand(loss, td, noise, discount=disc)
+    for k in LOSSES:
+        torch.testing.assert_close(out[k].detach(), ref[k].detach(), msg=k)
+    assert not torch.allclose(out["loss_qvalue"], plain["loss_qvalue"])
+    for k in ("loss_bc", "loss_belief", "loss_reference_actor"):
+        torch.testing.assert_close(out[k], plain[k], msg=k)
+
+
+def test_n_step_rows_shift_the_next_true_state_only():
+    """VDPOLoss.n_step_rows: nstep.n_step_rows with the loss's gamma, shifting the next belief
+    (not the delayed actor's input, the applied command or the row mask); refused without the
+    discount key."""
+    from torchrl_teleop.objectives.nstep import n_step_rows
+
+    loss = _make_loss(gamma=0.5)
+    rows = _make_td(n=12).reshape(2, 6)
+    with pytest.raises(ValueError, match="set_keys\\(discount="):
+        loss.n_step_rows(rows, 3)
+    loss.set_keys(discount="discount")
+    out = loss.n_step_rows(rows, 3)
+    assert (out == n_step_rows(rows, 3, 0.5, shift=[("next", "belief")])).all()
+    for key in (("next", "decision_augmented"), ("next", "applied_action"), ("next", "applied_valid"), "belief"):
+        assert torch.equal(out[key], rows[key]), key
+    # row (0, 0) has three steps ahead without a done: its target reads s_{t+3}
+    assert torch.equal(out["next", "belief"][0, 0], rows["next", "belief"][0, 2])
+    assert out["discount"][0, 0].item() == 0.125
 
 
 def test_bc_is_the_kl_from_the_delayed_to_the_reference_policy_at_the_true_state():

@@ -14,7 +14,7 @@ the delayed policy reads x_j (``("next", "decision_augmented")``), the
 augmented state the command was decided from. Per row:
 
     reference SAC (delay-free, on s; BSACLoss's equations with actor and critic on s):
-    y                    = r + gamma * (1 - terminated)
+    y                    = r + gamma * (1 - terminated)      (gamma: the row's discount with n-step rows)
                                * (min_i Qtarget_i(s', a') - alpha * log pi_ref(a' | s')), a' ~ pi_ref(. | s')
     loss_qvalue          = sum_i mean_valid( 0.5 * (Q_i(s, u) - y)^2 )
     loss_reference_actor = mean_valid( alpha * log pi_ref(a~ | s) - min_i Q_i(s, a~) ), a~ ~ pi_ref(. | s)
@@ -55,7 +55,10 @@ Simplifications and differences from the paper and the public code:
 - the BC KL sums over action dimensions (the public code averages them) and
   runs at every update (the public code alternates 1000 KL steps every 1000
   env steps);
-- one-step TD(0) targets (the public code uses 3-step returns);
+- one-step TD(0) targets by default (the public code uses 3-step returns);
+  ``set_keys(discount="discount")`` with rows from :meth:`VDPOLoss.n_step_rows`
+  gives the reference critic n-step targets (``optim.n_step=3`` in the recipe),
+  uncorrected for the off-policy actions in the window, as the public code's;
 - data: the recipe collects with the delayed actor in the delayed env, so the
   reference learns off-policy from it (the public code collects in a
   delay-free env, choosing each step between the two policies' actions by
@@ -197,6 +200,9 @@ class VDPOLoss(KeyedLoss):
             valid: *next*, bool mask of rows to train on. Default
                 ``"applied_valid"``; ``None``: every row.
             priority: where ``forward`` writes the per-row TD error. Default ``"td_error"``.
+            discount: the per-row discount of the reference critic's bootstrap, gamma ** m,
+                written by :meth:`VDPOLoss.n_step_rows` for n-step targets
+                (``set_keys(discount="discount")``). Default ``None``: every row's is ``gamma``.
         """
 
         actor_input: NestedKey = ("next", "decision_augmented")
@@ -209,11 +215,13 @@ class VDPOLoss(KeyedLoss):
         terminated: NestedKey = "terminated"
         valid: NestedKey | None = "applied_valid"
         priority: NestedKey = "td_error"
+        discount: NestedKey | None = None
 
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
     NEXT_KEYS = ("next_belief", "applied_action", "reward", "done", "terminated", "valid")
-    READ_KEYS = ("actor_input", "belief", "next_belief", "acting", "reward", "terminated")
+    OPTIONAL_KEYS = ("applied_action", "valid", "discount")
+    READ_KEYS = ("actor_input", "belief", "next_belief", "acting", "reward", "terminated", "discount")
     out_keys = ["loss_bc", "loss_belief", "loss_reference_actor", "loss_qvalue", "loss_alpha", "alpha", "entropy"]
 
     def __init__(
@@ -310,6 +318,39 @@ class VDPOLoss(KeyedLoss):
             ("alpha", [] if self.fixed_alpha else [self.log_alpha], "alpha_lr"),
         ]
 
+    def n_step_rows(self, rows: TensorDictBase, n: int) -> TensorDictBase:
+        """``rows`` (batch shape ``[*B, T]``, T consecutive steps per env) with n-step
+        targets for the reference critic (:func:`~torchrl_teleop.objectives.nstep.n_step_rows`):
+        the next true state, done and terminated from m <= n steps ahead, the reward summed
+        with this loss's gamma, and gamma ** m under its ``discount`` key, which must be set
+        (``set_keys(discount="discount")``). The delayed actor's input, the applied command
+        and the row mask stay the row's own: BC and the belief pair x_j with s_t of the same
+        row, and the critic scores (s_t, u_t).
+
+        Example:
+            >>> import torch
+            >>> from tensordict import TensorDict
+            >>> from torchrl.data import Bounded
+            >>> from torchrl_teleop.modules import make_actor, make_critic
+            >>> spec = Bounded(-torch.ones(3), torch.ones(3), (3,))
+            >>> loss = VDPOLoss(make_actor("augmented", 8, spec), make_actor("belief", 5, spec),
+            ...                 make_critic(5, 3), action_spec=spec, gamma=0.5)
+            >>> loss.set_keys(discount="discount")
+            >>> rows = TensorDict({("next", "reward"): torch.ones(2, 3, 1), ("next", "belief"): torch.randn(2, 3, 5),
+            ...                    ("next", "done"): torch.zeros(2, 3, 1, dtype=torch.bool),
+            ...                    ("next", "terminated"): torch.zeros(2, 3, 1, dtype=torch.bool)}, [2, 3])
+            >>> loss.n_step_rows(rows, 2)["discount"][0].flatten().tolist()  # the last row has no step after it
+            [0.25, 0.25, 0.5]
+        """
+        from torchrl_teleop.objectives.nstep import n_step_rows
+
+        if self.tensor_keys.discount is None:
+            raise ValueError("n_step_rows writes a per-row discount that the loss must read: "
+                             "call set_keys(discount=\"discount\") first")
+        f = self._full_key
+        return n_step_rows(rows, n, self.gamma, shift=[f("next_belief")], reward=f("reward"),
+                           done=f("done"), terminated=f("terminated"), discount=f("discount"))
+
     def predict_belief(self, x: torch.Tensor) -> torch.Tensor:
         """s^ = D(E(x)): the belief network's prediction of the true current state."""
         return self.belief_decoder(self._encoder(x))
@@ -334,6 +375,7 @@ class VDPOLoss(KeyedLoss):
         reward = self._get(tensordict, "reward").reshape(-1, 1)
         terminated = self._get(tensordict, "terminated").reshape(-1, 1)
         valid = self._valid(tensordict)
+        discount = None if self.tensor_keys.discount is None else self._get(tensordict, "discount").reshape(-1)
         if noise is not None and noise.shape != (2, *action.shape):
             raise ValueError(f"noise must have shape (2, N, A) = {(2, *action.shape)}, got {tuple(noise.shape)}")
         if s.shape[-1] != self.belief_decoder.out_features:
@@ -344,7 +386,7 @@ class VDPOLoss(KeyedLoss):
         # (1) The reference: delay-free SAC on the true state (BSACLoss's equations).
         td_error = []
         loss_reference_actor, loss_qvalue, loss_alpha, alpha, entropy = self._sac.loss_terms(
-            s, s_next, s, s_next, action, reward, terminated, valid, noise=noise, td_error=td_error
+            s, s_next, s, s_next, action, reward, terminated, valid, discount=discount, noise=noise, td_error=td_error
         )
         weights = self._weights(valid, reward.dtype)
 
