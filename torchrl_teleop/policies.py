@@ -309,7 +309,11 @@ def export_reference_policy(run, out=None):
     if meta["algorithm"] != "vdpo":
         raise ValueError(f"run={run}: its policy is {meta['algorithm']!r}; only a 'vdpo' run keeps a reference policy "
                          "(allowed values: ['vdpo'])")
-    blob = torch.load(ckpt_path, map_location="cpu", weights_only=True)
+    try:
+        blob = torch.load(ckpt_path, map_location="cpu", weights_only=True)
+    except Exception as e:
+        raise ValueError(f"run={run}: {ckpt_path.name} is not a readable training checkpoint "
+                         f"({type(e).__name__}: {str(e)[:200]})") from None
     loss_state = blob.get("loss") if isinstance(blob, dict) else None
     state = {k[len(_REFERENCE_PREFIX):]: v for k, v in (loss_state or {}).items() if k.startswith(_REFERENCE_PREFIX)}
     if not state:

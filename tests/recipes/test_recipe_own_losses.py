@@ -99,3 +99,6 @@ def test_vdpo_reference_policy_is_exported_from_the_checkpoint(tmp_path, recipe)
         export_reference_policy(bsac)
     with pytest.raises(ValueError, match="no checkpoint.pt"):
         export_reference_policy(tmp_path)
+    (out / "checkpoint.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(ValueError, match="checkpoint.pt is not a readable training checkpoint"):
+        export_reference_policy(out)
