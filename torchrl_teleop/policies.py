@@ -293,7 +293,7 @@ def export_reference_policy(run, out=None):
         >>> export_reference_policy(tempfile.mkdtemp())  # doctest: +ELLIPSIS
         Traceback (most recent call last):
         ...
-        ValueError: run=...: no checkpoint.pt; pass a VDPO run folder of recipes/bsac_freefloating.py (its checkpoint.pt and policy.pt)
+        ValueError: run=...: no policy.pt; pass a VDPO run folder of recipes/bsac_freefloating.py (its checkpoint.pt and policy.pt)
     """
     from pathlib import Path
 
@@ -301,14 +301,15 @@ def export_reference_policy(run, out=None):
     if run.is_file() and run.name == "checkpoint.pt":
         run = run.parent
     ckpt_path, policy_path = run / "checkpoint.pt", run / "policy.pt"
-    for f in (ckpt_path, policy_path):
+    for f in (policy_path, ckpt_path):
         if not f.is_file():
             raise ValueError(f"run={run}: no {f.name}; pass a VDPO run folder of recipes/bsac_freefloating.py "
                              "(its checkpoint.pt and policy.pt)")
-    _, meta = load_policy(policy_path)
-    if meta["algorithm"] != "vdpo":
-        raise ValueError(f"run={run}: its policy is {meta['algorithm']!r}; only a 'vdpo' run keeps a reference policy "
-                         "(allowed values: ['vdpo'])")
+        if f is policy_path:
+            _, meta = load_policy(policy_path)
+            if meta["algorithm"] != "vdpo":
+                raise ValueError(f"run={run}: its policy is {meta['algorithm']!r}; only a 'vdpo' run keeps a reference "
+                                 "policy (allowed values: ['vdpo'])")
     try:
         blob = torch.load(ckpt_path, map_location="cpu", weights_only=True)
     except Exception as e:

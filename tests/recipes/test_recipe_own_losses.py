@@ -97,8 +97,14 @@ def test_vdpo_reference_policy_is_exported_from_the_checkpoint(tmp_path, recipe)
     recipe.main(["algorithm=bsac", "collector.total_frames=150", f"run.out_dir={bsac}", *SMALL])
     with pytest.raises(ValueError, match=r"run=.*'bsac'.*allowed values: \['vdpo'\]"):
         export_reference_policy(bsac)
-    with pytest.raises(ValueError, match="no checkpoint.pt"):
+    with pytest.raises(ValueError, match="no policy.pt"):
         export_reference_policy(tmp_path)
+    (bsac / "checkpoint.pt").unlink()  # a finished run without its checkpoint: still named for what it is
+    with pytest.raises(ValueError, match="'bsac'"):
+        export_reference_policy(bsac)
     (out / "checkpoint.pt").write_bytes(b"not a checkpoint")
     with pytest.raises(ValueError, match="checkpoint.pt is not a readable training checkpoint"):
+        export_reference_policy(out)
+    (out / "checkpoint.pt").unlink()
+    with pytest.raises(ValueError, match="no checkpoint.pt"):
         export_reference_policy(out)
