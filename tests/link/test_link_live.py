@@ -66,7 +66,12 @@ def test_live_episode_applies_the_in_process_commands():
         assert d["delivered"] + d["late"] + d["expired"] <= d["sent"]
         assert d["on_model_tick"] >= 0.9  # the tick the transforms say (a loaded host may miss a few)
         assert d["configured_steps"]["p50"] == 3
-    assert res["agent_latency_ms"]["n"] >= len(live)
+    # One latency per decision. The agent decides at every tick until the robot's END reaches it,
+    # so a host that runs behind may leave it a tick short of the robot at the end; it must have
+    # decided at least every command the robot held on the model's tick (a_k at tick k + d_a).
+    agent = {r["episode"]: r for r in res["episodes_log"]["agent"]}[0]
+    assert res["agent_latency_ms"]["n"] == agent["decisions"] == agent["commands_sent"]
+    assert kept - 3 <= agent["decisions"] <= len(live) + 20
 
 
 def test_on_model_steps_follows_what_each_side_held():
