@@ -30,6 +30,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+import tempfile
 import time
 from dataclasses import asdict
 from pathlib import Path
@@ -71,7 +72,8 @@ def parse_args(argv=None):
                         "(default: as the policy was trained)")
     p.add_argument("--reference", action="store_true",
                    help="with a VDPO run folder (or its checkpoint.pt): evaluate the reference policy its checkpoint "
-                        "holds (delay-free, on the true state), written first as reference_policy.pt in the folder")
+                        "holds (delay-free, on the true state), written first as reference_policy.pt in the folder "
+                        "(in a temporary folder where the run folder is read-only)")
     p.add_argument("--threads", type=int, default=1, help='torch threads')
     return p.parse_args(argv)
 
@@ -147,7 +149,10 @@ def main(argv=None) -> dict:
         if args.policy is None:
             raise ValueError("--reference needs a VDPO run folder (or its checkpoint.pt), not --name")
         src = Path(args.policy)
-        args.policy = str(export_reference_policy(src if src.is_dir() else src.parent))
+        run = src if src.is_dir() else src.parent
+        # A run folder one may not write to (a read-only checkout): the file goes to a temporary folder.
+        out = None if not run.is_dir() or os.access(run, os.W_OK) else Path(tempfile.mkdtemp()) / "reference_policy.pt"
+        args.policy = str(export_reference_policy(run, out))
         print(f"{src}: VDPO's reference policy written to {args.policy}")
     args.policy = resolve_policy(args.policy, args.name)
     actor, meta = load_policy(args.policy)

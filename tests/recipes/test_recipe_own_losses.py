@@ -68,7 +68,7 @@ def test_the_algorithm_list_names_the_new_losses():
         validate(compose_config(["algorithm=ppo"]))
 
 
-def test_vdpo_reference_policy_is_exported_from_the_checkpoint(tmp_path, recipe):
+def test_vdpo_reference_policy_is_exported_from_the_checkpoint(tmp_path, recipe, monkeypatch):
     """The reference actor of the checkpoint becomes a delay-free "sac" policy file with the same
     weights, evaluated undelayed by recipes/evaluate.py --reference; other runs are refused."""
     from torchrl_teleop.policies import export_reference_policy
@@ -93,6 +93,13 @@ def test_vdpo_reference_policy_is_exported_from_the_checkpoint(tmp_path, recipe)
     assert res["algorithm"] == "sac" and res["delay"] is None and res["policy"] == str(path)
     direct = evaluate(actor, DelayConfig(0), "sac", episodes=2, seed=31337, env_kwargs=meta["env_kwargs"])
     assert res["success_rate"] == direct["success_rate"] and res["steps_mean"] == direct["steps_mean"]
+    # a run folder one may not write to: the file goes elsewhere, the folder is left as it was
+    path.unlink()
+    monkeypatch.setattr(evaluate_recipe.os, "access", lambda p, mode: False)
+    again = evaluate_recipe.main([str(out), "--reference", "--episodes", "2", "--seed", "31337"])
+    monkeypatch.undo()
+    assert not path.exists() and again["policy"].endswith("reference_policy.pt") and again["policy"] != str(path)
+    assert again["success_rate"] == res["success_rate"] and again["steps_mean"] == res["steps_mean"]
     bsac = tmp_path / "bsac"
     recipe.main(["algorithm=bsac", "collector.total_frames=150", f"run.out_dir={bsac}", *SMALL])
     with pytest.raises(ValueError, match=r"run=.*'bsac'.*allowed values: \['vdpo'\]"):
