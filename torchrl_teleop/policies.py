@@ -13,6 +13,7 @@ Example:
 from __future__ import annotations
 
 from dataclasses import asdict, replace
+from pathlib import Path
 
 import torch
 from torchrl.data import Composite
@@ -295,21 +296,19 @@ def export_reference_policy(run, out=None):
         ...
         ValueError: run=...: no policy.pt; pass a VDPO run folder of recipes/bsac_freefloating.py (its checkpoint.pt and policy.pt)
     """
-    from pathlib import Path
-
     run = Path(run)
     if run.is_file() and run.name == "checkpoint.pt":
         run = run.parent
     ckpt_path, policy_path = run / "checkpoint.pt", run / "policy.pt"
-    for f in (policy_path, ckpt_path):
-        if not f.is_file():
-            raise ValueError(f"run={run}: no {f.name}; pass a VDPO run folder of recipes/bsac_freefloating.py "
-                             "(its checkpoint.pt and policy.pt)")
-        if f is policy_path:
-            _, meta = load_policy(policy_path)
-            if meta["algorithm"] != "vdpo":
-                raise ValueError(f"run={run}: its policy is {meta['algorithm']!r}; only a 'vdpo' run keeps a reference "
-                                 "policy (allowed values: ['vdpo'])")
+    missing = "pass a VDPO run folder of recipes/bsac_freefloating.py (its checkpoint.pt and policy.pt)"
+    if not policy_path.is_file():
+        raise ValueError(f"run={run}: no policy.pt; {missing}")
+    _, meta = load_policy(policy_path)
+    if meta["algorithm"] != "vdpo":
+        raise ValueError(f"run={run}: its policy is {meta['algorithm']!r}; only a 'vdpo' run keeps a reference "
+                         "policy (allowed values: ['vdpo'])")
+    if not ckpt_path.is_file():
+        raise ValueError(f"run={run}: no checkpoint.pt; {missing}")
     try:
         blob = torch.load(ckpt_path, map_location="cpu", weights_only=True)
     except Exception as e:
@@ -323,8 +322,8 @@ def export_reference_policy(run, out=None):
 
     env = policy_env(meta, policy_path)
     spec = env_action_spec(env["name"], env["id"], env["kwargs"] if env["name"] != "freefloating" else None)
-    first = min((k for k in state if k.endswith(".weight")), key=lambda k: [int(p) if p.isdigit() else p for p in k.split(".")])
-    in_dim = int(state[first].shape[1])
+    # the first layer's width (the state dict lists the layers in order, as check_policy_meta reads them)
+    in_dim = int(next(v for k, v in state.items() if k.endswith("weight") and v.ndim == 2).shape[1])
     actor = make_actor(POLICY_KEY["sac"], in_dim, spec, hidden=tuple(meta["hidden"]))
     actor.load_state_dict(state)
     out = run / "reference_policy.pt" if out is None else Path(out)

@@ -580,14 +580,9 @@ class BSACLoss(LossModule):
             >>> loss.n_step_rows(rows, 2)["discount"][0].flatten().tolist()  # the last row has no step after it
             [0.25, 0.25, 0.5]
         """
-        from torchrl_teleop.objectives.nstep import n_step_rows
+        from torchrl_teleop.objectives.nstep import loss_n_step_rows
 
-        if self.tensor_keys.discount is None:
-            raise ValueError("n_step_rows writes a per-row discount that the loss must read: "
-                             "call set_keys(discount=\"discount\") first")
-        f = self._full_key
-        return n_step_rows(rows, n, self.gamma, shift=[f("next_actor_input"), f("next_belief")], reward=f("reward"),
-                           done=f("done"), terminated=f("terminated"), discount=f("discount"))
+        return loss_n_step_rows(self, rows, n, ["next_actor_input", "next_belief"])
 
     def make_value_estimator(self, value_type: ValueEstimators | None = None, **hyperparams):
         """Sets the discount of BSAC's target; builds no estimator.

@@ -92,3 +92,16 @@ def n_step_rows(
         out.set(key, torch.gather(v, dim, idx))
     out.set(discount, disc.unsqueeze(-1))
     return out
+
+
+def loss_n_step_rows(loss, rows: TensorDictBase, n: int, shift: Sequence[str]) -> TensorDictBase:
+    """:func:`n_step_rows` with a loss's own keys and gamma: ``shift`` names the loss's keys
+    (``"next_belief"``, ...) that the target bootstraps from; reward, done, terminated and the
+    ``discount`` key it writes are the loss's. Refused unless the loss reads a discount
+    (``set_keys(discount="discount")``). The ``n_step_rows`` method of BSACLoss and VDPOLoss."""
+    if loss.tensor_keys.discount is None:
+        raise ValueError("n_step_rows writes a per-row discount that the loss must read: "
+                         "call set_keys(discount=\"discount\") first")
+    f = loss._full_key
+    return n_step_rows(rows, n, loss.gamma, shift=[f(k) for k in shift], reward=f("reward"),
+                       done=f("done"), terminated=f("terminated"), discount=f("discount"))

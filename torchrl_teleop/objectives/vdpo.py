@@ -336,20 +336,17 @@ class VDPOLoss(KeyedLoss):
             >>> loss = VDPOLoss(make_actor("augmented", 8, spec), make_actor("belief", 5, spec),
             ...                 make_critic(5, 3), action_spec=spec, gamma=0.5)
             >>> loss.set_keys(discount="discount")
-            >>> rows = TensorDict({("next", "reward"): torch.ones(2, 3, 1), ("next", "belief"): torch.randn(2, 3, 5),
+            >>> steps = torch.arange(3.0).expand(2, 3)  # the true state of steps 1, 2, 3 in one feature
+            >>> rows = TensorDict({("next", "belief"): steps[..., None] + 1, ("next", "reward"): torch.ones(2, 3, 1),
             ...                    ("next", "done"): torch.zeros(2, 3, 1, dtype=torch.bool),
             ...                    ("next", "terminated"): torch.zeros(2, 3, 1, dtype=torch.bool)}, [2, 3])
-            >>> loss.n_step_rows(rows, 2)["discount"][0].flatten().tolist()  # the last row has no step after it
-            [0.25, 0.25, 0.5]
+            >>> out = loss.n_step_rows(rows, 2)
+            >>> out["next", "belief"][0].flatten().tolist(), out["next", "reward"][0].flatten().tolist()
+            ([2.0, 3.0, 3.0], [1.5, 1.5, 1.0])
         """
-        from torchrl_teleop.objectives.nstep import n_step_rows
+        from torchrl_teleop.objectives.nstep import loss_n_step_rows
 
-        if self.tensor_keys.discount is None:
-            raise ValueError("n_step_rows writes a per-row discount that the loss must read: "
-                             "call set_keys(discount=\"discount\") first")
-        f = self._full_key
-        return n_step_rows(rows, n, self.gamma, shift=[f("next_belief")], reward=f("reward"),
-                           done=f("done"), terminated=f("terminated"), discount=f("discount"))
+        return loss_n_step_rows(self, rows, n, ["next_belief"])
 
     def predict_belief(self, x: torch.Tensor) -> torch.Tensor:
         """s^ = D(E(x)): the belief network's prediction of the true current state."""
