@@ -66,7 +66,7 @@ def test_docstring_examples(name):
 
 
 #: The recipes' own modules with examples (recipes/ is on sys.path: pyproject's pytest pythonpath).
-RECIPE_MODULES = ("train_config", "run_folder")
+RECIPE_MODULES = ("train_config", "run_folder", "passive_policies")
 
 
 @pytest.mark.parametrize("name", RECIPE_MODULES)
