@@ -49,6 +49,11 @@ def curves(root: Path, env_id: str, algorithm: str) -> dict[int, dict[int, float
     return out
 
 
+def _seeds(n: int) -> str:
+    """``"1 seed"``, ``"3 seeds"``."""
+    return f"{n} seed" if n == 1 else f"{n} seeds"
+
+
 def at(c: dict[int, dict[int, float]], step: int) -> list[float]:
     return [v[step] for v in c.values() if step in v]
 
@@ -97,9 +102,10 @@ def targets(data: dict, ref: dict, suffix: str = "", sacas: dict | None = None) 
             else:
                 above = "yes"
             whose = " (the default grid's SACAS runs: this arm has none)" if borrowed else ""
-            lines.append(f"- HalfCheetah at 200k: BSAC{suffix} {mean:.0f} (mean of {len(done)} seeds) against BPQL's "
-                         f"{bpql:.0f}: {'within' if within else 'not within'} 25%; above SACAS in every seed"
-                         f"{whose}: {above}")
+            per_seed = ", ".join(f"s{s}: {100 * (b[s] - bpql) / abs(bpql):+.0f}%" for s in done)
+            lines.append(f"- HalfCheetah at 200k: BSAC{suffix} {mean:.0f} (mean of {_seeds(len(done))}) against BPQL's "
+                         f"{bpql:.0f}: {'within' if within else 'not within'} 25% (per seed: {per_seed}); "
+                         f"above SACAS in every seed{whose}: {above}")
     return lines
 
 
@@ -142,7 +148,7 @@ def main(argv=None) -> dict:
             steps = sorted({f for v in c.values() for f in v})
             vals = [at(c, f) for f in steps]
             mean = [np.mean(v) for v in vals]
-            ax.plot(steps, mean, color=f"C{i}", label=f"{name} ({len(c)} seeds)")
+            ax.plot(steps, mean, color=f"C{i}", label=f"{name} ({_seeds(len(c))})")
             ax.fill_between(steps, [min(v) for v in vals], [max(v) for v in vals], color=f"C{i}", alpha=0.2)
         for j, (name, vals) in enumerate(ref[env_id]["curves"].items()):
             pts = sorted((int(k), v) for k, v in vals.items() if v is not None)
@@ -165,7 +171,7 @@ def main(argv=None) -> dict:
             cells = []
             for s in ENVS["HalfCheetah-v5"]:
                 v = at(c, s) if s in steps else []
-                cells.append("-" if not v else f"{np.mean(v):.0f} ({min(v):.0f}-{max(v):.0f}, {len(v)} seeds)")
+                cells.append("-" if not v else f"{np.mean(v):.0f} ({min(v):.0f}-{max(v):.0f}, {_seeds(len(v))})")
                 rows.append({"env": env_id, "algorithm": alg, "step": s, "mean": np.mean(v) if v else "",
                              "min": min(v) if v else "", "max": max(v) if v else "", "seeds": len(v), "arm": arm})
             md.append(f"| {env_id} | {name} | " + " | ".join(cells) + " |")

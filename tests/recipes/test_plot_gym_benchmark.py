@@ -29,7 +29,7 @@ def test_table_and_targets(tmp_path):
     assert "| InvertedPendulum-v5 | BPQL, BPQL's plot | 890 | 1005 | - | - |" in md
     # seed 2 peaks at 900 by 100k: the target is missed, and the line says so
     assert "s2: 900 -> not met" in md
-    assert "BSAC 3001 (mean of 3 seeds) against BPQL's 3472: within 25%; above SACAS in every seed: yes" in md
+    assert "BSAC 3001 (mean of 3 seeds) against BPQL's 3472: within 25% (per seed: s0: -14%, s1: -14%, s2: -14%); above SACAS in every seed: yes" in md
     assert (tmp_path / "gym_benchmark.png").stat().st_size > 1000
     assert (tmp_path / "gym_benchmark.csv").read_text().startswith("env,algorithm,step,mean")
 
@@ -61,17 +61,17 @@ def test_an_arm_adds_its_own_series_rows_and_targets(tmp_path):
     out = tmp_path / "out"
     args = ["--cells", str(main), "--reference", str(tmp_path / "ref.json"), "--out", str(out)]
     md = "\n".join(plot.main([*args, "--arm", f"orthogonal init={ortho}"])["markdown"])
-    assert "| HalfCheetah-v5 | BSAC | - | - | - | 2000 (2000-2000, 1 seeds) |" in md
+    assert "| HalfCheetah-v5 | BSAC | - | - | - | 2000 (2000-2000, 1 seed) |" in md
     assert "| HalfCheetah-v5 | BSAC, orthogonal init | - | - | - | 4000 (3500-4500, 2 seeds) |" in md
     # each arm's target from its own cells: the default misses 25%, the arm is within it
-    assert "BSAC 2000 (mean of 1 seeds) against BPQL's 3472: not within 25%" in md
+    assert "BSAC 2000 (mean of 1 seed) against BPQL's 3472: not within 25%" in md
     assert "BSAC (orthogonal init) 4000 (mean of 2 seeds) against BPQL's 3472: within 25%" in md
     # an arm without SACAS runs is held against the default grid's SACAS seeds once they exist, and says so
     _cell(main, "HalfCheetah-v5", "sacas", 0, {200000: 700})
     _cell(main, "HalfCheetah-v5", "sacas", 1, {200000: 4600})
     md = "\n".join(plot.main([*args, "--arm", f"orthogonal init={ortho}"])["markdown"])
-    assert "2 seeds) against BPQL's 3472: within 25%; above SACAS in every seed (the default grid's SACAS runs: this arm has none): no" in md
-    assert "BSAC 2000 (mean of 1 seeds) against BPQL's 3472: not within 25%; above SACAS in every seed: yes" in md
+    assert "2 seeds) against BPQL's 3472: within 25% (per seed: s0: +1%, s1: +30%); above SACAS in every seed (the default grid's SACAS runs: this arm has none): no" in md
+    assert "BSAC 2000 (mean of 1 seed) against BPQL's 3472: not within 25% (per seed: s0: -42%); above SACAS in every seed: yes" in md
     rows = (out / "gym_benchmark.csv").read_text().splitlines()
     assert rows[0] == "env,algorithm,step,mean,min,max,seeds,arm"
     assert any(r.startswith("HalfCheetah-v5,bsac,200000,4000") and r.endswith(",orthogonal init") for r in rows)
