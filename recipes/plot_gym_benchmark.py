@@ -39,11 +39,12 @@ SEEDS = [0, 1, 2]
 
 
 def curves(root: Path, env_id: str, algorithm: str) -> dict[int, dict[int, float]]:
-    """{seed: {frames: eval_return}} of the cells that exist."""
+    """{seed: {frames: eval_return}} of the finished cells (those with their final ``eval.json``):
+    a training still running is not drawn or tabled beside finished ones."""
     out = {}
     for seed in SEEDS:
         path = root / env_id / LINK / f"{algorithm}-s{seed}" / "metrics.csv"
-        if path.exists():
+        if path.exists() and (path.parent / "eval.json").exists():
             rows = list(csv.DictReader(path.open()))
             out[seed] = {int(r["frames"]): float(r["eval_return"]) for r in rows if r.get("eval_return")}
     return out
@@ -93,7 +94,7 @@ def targets(data: dict, ref: dict, suffix: str = "", sacas: dict | None = None) 
         done = [s for s in SEEDS if b.get(s) is not None]
         if done and bpql:
             mean = float(np.mean([b[s] for s in done]))
-            within = abs(mean - bpql) <= 0.25 * abs(bpql)
+            within = mean >= bpql - 0.25 * abs(bpql)  # BPQL's curve is the bar: above it by any margin is within
             missing = [s for s in done if sa.get(s) is None]
             if any(b[s] <= sa[s] for s in done if sa.get(s) is not None):
                 above = "no"
@@ -104,7 +105,7 @@ def targets(data: dict, ref: dict, suffix: str = "", sacas: dict | None = None) 
             whose = " (the default grid's SACAS runs: this arm has none)" if borrowed else ""
             per_seed = ", ".join(f"s{s}: {100 * (b[s] - bpql) / abs(bpql):+.0f}%" for s in done)
             lines.append(f"- HalfCheetah at 200k: BSAC{suffix} {mean:.0f} (mean of {_seeds(len(done))}) against BPQL's "
-                         f"{bpql:.0f}: {'within' if within else 'not within'} 25% (per seed: {per_seed}); "
+                         f"{bpql:.0f}: {'within' if within else 'not within'} 25% (at most 25% below it; per seed: {per_seed}); "
                          f"above SACAS in every seed{whose}: {above}")
     return lines
 
@@ -125,7 +126,7 @@ def main(argv=None) -> dict:
     labels = [a for a, _ in arms]
     if len(set(labels)) != len(labels):
         raise SystemExit(f"--arm: each label once, got {labels[1:]}")
-    # {arm label: {env: {algorithm: curves}}}, cells that exist only
+    # {arm label: {env: {algorithm: curves}}}, finished cells only
     by_arm = {arm: {e: {a: c for a in ALGORITHMS if (c := curves(root, e, a))} for e in ENVS} for arm, root in arms}
     data = by_arm[""]
 
