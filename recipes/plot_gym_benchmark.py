@@ -143,6 +143,9 @@ def main(argv=None) -> dict:
     from torchrl_teleop.experiment import atomic_write_bytes, figure_png
 
     fig, axes = plt.subplots(1, len(ENVS), figsize=(6 * len(ENVS), 4.2))
+    # BPQL's curves take the colours after the most series any panel draws, so that each of
+    # them has one colour in every panel
+    first_ref = max([3] + [len(list(series(e))) for e in ENVS])
     for ax, env_id in zip(np.atleast_1d(axes), ENVS):
         ours = list(series(env_id))
         for i, (name, alg, _, c) in enumerate(ours):
@@ -154,7 +157,7 @@ def main(argv=None) -> dict:
         for j, (name, vals) in enumerate(ref[env_id]["curves"].items()):
             pts = sorted((int(k), v) for k, v in vals.items() if v is not None)
             if pts:
-                ax.plot(*zip(*pts), "--", color=f"C{max(len(ours), 3) + j}", label=f"{REF_LABEL[name]} (BPQL's plot)")
+                ax.plot(*zip(*pts), "--", color=f"C{first_ref + j}", label=f"{REF_LABEL[name]} (BPQL's plot)")
         ax.set_title(f"{env_id}, total delay 9 (d_o 5, d_a 4)")
         ax.set_xlabel("env steps")
         ax.set_ylabel("mean return (10 episodes)")
