@@ -16,11 +16,7 @@ with ``--out``, writes them as JSON (atomically).
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import sys
-import tempfile
-from pathlib import Path
 
 import numpy as np
 
@@ -87,15 +83,10 @@ def main(argv=None):
         print(f"{r['policy']:<8} {r['return']['mean']:>12.1f} {r['return']['min']:>7.0f} "
               f"{r['return']['max']:>7.0f} {r['length']['mean']:>12.1f}")
     if args.out:
-        out = Path(args.out)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        payload = {"env": args.env, "seed": args.seed,
-                   "command": " ".join(["python", "recipes/passive_policies.py", *(sys.argv[1:] if argv is None else argv)]),
-                   "rows": rows}
-        fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=out.name, suffix=".tmp")
-        with os.fdopen(fd, "w") as f:
-            json.dump(payload, f, indent=1)
-        os.replace(tmp, out)
+        from torchrl_teleop.files import atomic_write_json
+
+        command = " ".join(["python", "recipes/passive_policies.py", *(sys.argv[1:] if argv is None else argv)])
+        atomic_write_json({"env": args.env, "seed": args.seed, "command": command, "rows": rows}, args.out)
     return rows
 
 
