@@ -12,7 +12,6 @@ after is printed beside the table (and stored in the JSON).
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import statistics
 import time
@@ -23,7 +22,7 @@ import torch
 def build(algorithm: str, delay, threads: int):
     from torchrl.data import LazyTensorStorage, ReplayBuffer
 
-    from torchrl_teleop.experiment import POLICY_KEY, make_env
+    from torchrl_teleop.env_factory import POLICY_KEY, make_env
     from torchrl_teleop.modules import make_actor, make_critic
     from torchrl_teleop.objectives import BSACLoss, BSACUpdater, bsac_keys
 
@@ -75,7 +74,7 @@ def main(argv=None):
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--json")
     args = p.parse_args(argv)
-    from torchrl_teleop.experiment import DelayConfig
+    from torchrl_teleop.env_factory import DelayConfig
 
     load0 = os.getloadavg()
     algos = ["bsac", "sacas", "mapping", "sac"]
@@ -100,7 +99,7 @@ def main(argv=None):
         rows.append({"algorithm": a, "env_ms_per_step": e, "update_ms": u, "minutes_70k": total})
         print(f"| {a} | {e:.2f} | {u:.2f} | {total:.1f} |")
     if args.json:
-        from torchrl_teleop.experiment import atomic_write_json
+        from torchrl_teleop.files import atomic_write_json
 
         atomic_write_json({"rows": rows, "load": load, "delay": args.delay, "threads": args.threads}, args.json)
     return rows

@@ -18,12 +18,10 @@ from __future__ import annotations
 
 import argparse
 import hashlib
-import sys
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 SIZE = (1130, 641)
 #: Per panel: x pixel of step 0 and pixels per step, y pixel of value 0 and pixels per unit,

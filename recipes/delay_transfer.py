@@ -23,8 +23,14 @@ import sys
 import time
 from pathlib import Path
 
-from torchrl_teleop.experiment import DelayConfig, atomic_write_bytes, atomic_write_json, check_policy_covers
-from torchrl_teleop.experiment import evaluate, figure_png, labelled_file, load_policy, policy_history
+from torchrl_teleop.env_factory import DelayConfig
+
+from torchrl_teleop.files import atomic_write_bytes, atomic_write_json
+
+from torchrl_teleop.policies import check_policy_covers
+from torchrl_teleop.evaluation import evaluate
+from torchrl_teleop.files import figure_png, labelled_file
+from torchrl_teleop.policies import load_policy, policy_history
 from torchrl_teleop.scenarios import scenario
 
 def parse_link(name: str) -> DelayConfig:

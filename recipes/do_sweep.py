@@ -24,10 +24,15 @@ from pathlib import Path
 
 import torch
 
-from torchrl_teleop.experiment import DelayConfig, atomic_write_bytes, evaluate, figure_png, load_policy
+from torchrl_teleop.env_factory import DelayConfig
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # recipes/utils.py
-from utils import git_commit  # noqa: E402
+from torchrl_teleop.evaluation import evaluate
+
+from torchrl_teleop.files import atomic_write_bytes, figure_png
+
+from torchrl_teleop.policies import load_policy
+
+from torchrl_teleop.files import git_commit  # noqa: E402
 
 #: What the paper reports for Fig. 7 (d = 6, d_o = 0..6): final returns around 75 for
 #: every split, the highest average returns at d_o = 0 and d_o = 2.

@@ -39,14 +39,10 @@ import torch
 
 from torchrl_teleop.algorithms import deployed_as
 from torchrl_teleop.envs import OBSTACLE_LAYOUTS
-from torchrl_teleop.experiment import (
-    INITIAL_COMMANDS,
-    DelayConfig,
-    atomic_write_json,
-    check_policy_covers,
-    evaluate,
-    load_policy,
-)
+from torchrl_teleop.env_factory import INITIAL_COMMANDS, DelayConfig
+from torchrl_teleop.evaluation import evaluate
+from torchrl_teleop.files import atomic_write_json
+from torchrl_teleop.policies import check_policy_covers, load_policy
 from torchrl_teleop.policies import export_reference_policy, policy_env
 
 

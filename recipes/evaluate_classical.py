@@ -8,7 +8,7 @@ learned policies: tuning on training seeds, then the held-out evaluation.
     # 3. (optional) redraw the figure from the CSV
     python recipes/evaluate_classical.py plot --out results/classical
 
-The controllers (``torchrl_teleop.controllers``) are torchrl policies read by the
+The controllers (``torchrl_teleop.modules.controllers``) are torchrl policies read by the
 very evaluator of the learned policies (``experiment.evaluate``: one batched env
 of ``--episodes`` robots, deterministic, success and steps per episode), in the
 env that ``make_env("bsac", delay)`` builds, so they see exactly what BSAC sees:
@@ -56,16 +56,19 @@ from tensordict.nn import TensorDictModuleBase
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from evaluate_robustness import scenarios as robustness_scenarios  # noqa: E402
-from utils import git_commit  # noqa: E402
+from torchrl_teleop.files import git_commit  # noqa: E402
 
-from torchrl_teleop.controllers import (  # noqa: E402
+from torchrl_teleop.modules.controllers import (  # noqa: E402
     DelayedJacobianController,
     JacobianLaw,
     PredictiveController,
     PredictiveMPC,
     RobotModel,
 )
-from torchrl_teleop.experiment import DelayConfig, atomic_write_bytes, atomic_write_json, evaluate, figure_png, load_policy  # noqa: E402
+from torchrl_teleop.env_factory import DelayConfig  # noqa: E402
+from torchrl_teleop.evaluation import evaluate  # noqa: E402
+from torchrl_teleop.files import atomic_write_bytes, atomic_write_json, figure_png  # noqa: E402
+from torchrl_teleop.policies import load_policy  # noqa: E402
 from torchrl_teleop.scenarios import scenario  # noqa: E402
 
 CONTROLLERS = ("jacobian", "predictive", "mpc")

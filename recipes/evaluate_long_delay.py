@@ -57,13 +57,16 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from evaluate_classical import Timed, make_controller  # noqa: E402
 from plot_run import read_run  # noqa: E402
-from run_folder import cell_name  # noqa: E402
-from utils import git_commit, repo_relative  # noqa: E402
+from torchrl_teleop.trainers.run_folder import cell_name  # noqa: E402
+from torchrl_teleop.files import git_commit, repo_relative  # noqa: E402
 
 from torchrl_teleop.algorithms import deployed_as  # noqa: E402
-from torchrl_teleop.controllers import PredictiveController, RobotModel  # noqa: E402
+from torchrl_teleop.modules.controllers import PredictiveController, RobotModel  # noqa: E402
 from torchrl_teleop.envs import ActuatorGain, BaseMass, JointFriction  # noqa: E402
-from torchrl_teleop.experiment import DelayConfig, atomic_write_bytes, evaluate, figure_png, load_policy  # noqa: E402
+from torchrl_teleop.env_factory import DelayConfig  # noqa: E402
+from torchrl_teleop.evaluation import evaluate  # noqa: E402
+from torchrl_teleop.files import atomic_write_bytes, figure_png  # noqa: E402
+from torchrl_teleop.policies import load_policy  # noqa: E402
 from torchrl_teleop.scenarios import scenario  # noqa: E402
 from torchrl_teleop.transforms import PacketLoss, PeriodicJointFailure  # noqa: E402
 

@@ -49,7 +49,10 @@ import torch
 from tqdm import tqdm
 
 from torchrl_teleop.envs import OBSTACLE_LAYOUTS, BaseMass, BaseMassDecay
-from torchrl_teleop.experiment import DelayConfig, atomic_write_bytes, evaluate, figure_png, load_policy
+from torchrl_teleop.env_factory import DelayConfig
+from torchrl_teleop.evaluation import evaluate
+from torchrl_teleop.files import atomic_write_bytes, figure_png
+from torchrl_teleop.policies import load_policy
 from torchrl_teleop.transforms import (
     ActionNoise,
     CommInterruption,
@@ -59,8 +62,7 @@ from torchrl_teleop.transforms import (
     RandomJointFailure,
 )
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # recipes/utils.py
-from utils import git_commit  # noqa: E402
+from torchrl_teleop.files import git_commit  # noqa: E402
 
 # ================================================================ the paper's numbers
 #: Tables III-X of the paper, typed from the text: parameter label -> (success rate,

@@ -19,7 +19,13 @@ from pathlib import Path
 import torch
 from tqdm import tqdm
 
-from torchrl_teleop.experiment import DelayConfig, atomic_write_bytes, evaluate, load_policy
+from torchrl_teleop.env_factory import DelayConfig
+
+from torchrl_teleop.evaluation import evaluate
+
+from torchrl_teleop.files import atomic_write_bytes
+
+from torchrl_teleop.policies import load_policy
 
 FIELDS = ["frames", "success_rate", "steps_mean", "steps_std", "return_mean", "episodes", "seed"]
 

@@ -15,7 +15,6 @@ The cell's ``eval.json`` records ``imported_from`` and the wall-clock of the ori
 
 from __future__ import annotations
 
-import sys
 
 import argparse
 import csv
@@ -26,11 +25,12 @@ from pathlib import Path
 
 import torch
 
-from torchrl_teleop.experiment import atomic_torch_save, atomic_write_bytes, atomic_write_json, evaluate, load_policy
+from torchrl_teleop.evaluation import evaluate
 
-# the recipes' own modules (run_folder, train_config, utils) sit beside this file
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from train_config import compose_config, delay_config, run_dir, to_yaml, validate
+from torchrl_teleop.files import atomic_torch_save, atomic_write_bytes, atomic_write_json
+
+from torchrl_teleop.policies import load_policy
+from torchrl_teleop.trainers.config import compose_config, delay_config, run_dir, to_yaml, validate
 
 #: The old flat config's names of the grid's learning keys.
 OLD_NAMES = {

@@ -18,7 +18,6 @@ side by side (``--parallel``, the launcher's n_jobs).
 
 from __future__ import annotations
 
-import sys
 
 import argparse
 from pathlib import Path
@@ -27,9 +26,8 @@ from omegaconf import OmegaConf
 
 
 # the recipes' own modules (run_folder, train_config, utils) sit beside this file
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from run_folder import cell_name, folder_state, read_json
-from train_config import fault_label
+from torchrl_teleop.trainers.run_folder import cell_name, folder_state, read_json
+from torchrl_teleop.trainers.config import fault_label
 
 from torchrl_teleop.scenarios import link_name
 

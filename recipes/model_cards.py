@@ -22,8 +22,7 @@ from omegaconf import OmegaConf
 
 
 # the recipes' own modules (run_folder, train_config, utils) sit beside this file
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from train_config import (SCENARIO_DELAYS, DelaySection, TrainConfig, compose_config, flat_config, load_run_config,
+from torchrl_teleop.trainers.config import (SCENARIO_DELAYS, DelaySection, TrainConfig, compose_config, flat_config, load_run_config,
                           scenario)
 
 ROOT = Path(__file__).resolve().parents[1]

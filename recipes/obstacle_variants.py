@@ -22,8 +22,11 @@ import sys
 from pathlib import Path
 
 from torchrl_teleop.envs import OBSTACLE_LAYOUTS
-from torchrl_teleop.experiment import DelayConfig, atomic_write_bytes, atomic_write_json
-from torchrl_teleop.experiment import evaluate, figure_png, labelled_file, load_policy
+from torchrl_teleop.env_factory import DelayConfig
+from torchrl_teleop.files import atomic_write_bytes, atomic_write_json
+from torchrl_teleop.evaluation import evaluate
+from torchrl_teleop.files import figure_png, labelled_file
+from torchrl_teleop.policies import load_policy
 
 
 def training(meta: dict, path: Path) -> str:

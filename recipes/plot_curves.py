@@ -19,7 +19,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from torchrl_teleop.experiment import atomic_write_bytes, figure_png  # noqa: E402
+from torchrl_teleop.files import atomic_write_bytes, figure_png  # noqa: E402
 
 
 def read_run(run: Path):

@@ -28,8 +28,8 @@ import numpy as np
 
 import sys
 
-from torchrl_teleop.experiment import atomic_write_bytes, figure_png
-from run_folder import cell_name, read_json
+from torchrl_teleop.files import atomic_write_bytes, figure_png
+from torchrl_teleop.trainers.run_folder import cell_name, read_json
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from grid_status import grid_config  # noqa: E402  (the grid config reader, beside this script)

@@ -22,12 +22,10 @@ import argparse
 import csv
 import io
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 ROOT = Path(__file__).resolve().parents[1]
 ENVS = {"InvertedPendulum-v5": [50_000, 100_000, 150_000], "HalfCheetah-v5": [50_000, 100_000, 150_000, 200_000]}
@@ -140,7 +138,7 @@ def main(argv=None) -> dict:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from torchrl_teleop.experiment import atomic_write_bytes, figure_png
+    from torchrl_teleop.files import atomic_write_bytes, figure_png
 
     fig, axes = plt.subplots(1, len(ENVS), figsize=(6 * len(ENVS), 4.2))
     # BPQL's curves take the colours after the most series any panel draws, so that each of

@@ -19,7 +19,7 @@ from pathlib import Path
 
 from omegaconf import OmegaConf
 
-from torchrl_teleop.experiment import atomic_write_bytes, figure_png
+from torchrl_teleop.files import atomic_write_bytes, figure_png
 
 PANELS = [("eval_success", "success rate"), ("eval_return", "evaluation return"), ("eval_collision", "collision rate")]
 

@@ -30,7 +30,8 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp  
 
 from torchrl_teleop.envs import OBSTACLE_LAYOUTS, FreeFloatingEnv  # noqa: E402
 from torchrl_teleop.envs.scripted import scripted_action  # noqa: E402
-from torchrl_teleop.experiment import DelayConfig, load_policy, make_env  # noqa: E402
+from torchrl_teleop.env_factory import DelayConfig, make_env  # noqa: E402
+from torchrl_teleop.policies import load_policy  # noqa: E402
 
 
 def _caption(frame: np.ndarray, text: str) -> np.ndarray:

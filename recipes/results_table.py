@@ -18,10 +18,15 @@ from pathlib import Path
 
 import torch
 
-from torchrl_teleop.experiment import DelayConfig, atomic_write_bytes, evaluate, load_policy
+from torchrl_teleop.env_factory import DelayConfig
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # recipes/utils.py
-from utils import git_commit  # noqa: E402
+from torchrl_teleop.evaluation import evaluate
+
+from torchrl_teleop.files import atomic_write_bytes
+
+from torchrl_teleop.policies import load_policy
+
+from torchrl_teleop.files import git_commit  # noqa: E402
 
 #: Fig. 5 (constant delay 6) as the paper describes it: BSAC 0.95 (Tables III-X), SACAS
 #: about 0.5, Mapping fails to learn, delay-free SAC the ceiling (no number given).

@@ -1,7 +1,7 @@
 """Stable-Baselines3's SAC on FreeFloating-v0 behind a delayed teleoperation link.
 
 The Gymnasium route to the delay model: ``gym.make("FreeFloating-v0")`` behind
-:class:`torchrl_teleop.gym_wrappers.DelayWrapper` (the TorchRL delay transforms), trained
+:class:`torchrl_teleop.envs.wrappers.DelayWrapper` (the TorchRL delay transforms), trained
 by an unmodified SB3 ``SAC`` on the augmented state (SB3's critic sees what the actor
 sees, as in the SACAS baseline; BSAC's privileged critic needs the belief, which the
 wrapper puts in ``info``, and a custom SB3 policy to use it).
@@ -26,7 +26,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from torchrl_teleop.gym_wrappers import DelayWrapper
+from torchrl_teleop.envs.wrappers import DelayWrapper
 
 
 @dataclass

@@ -41,8 +41,7 @@ from pathlib import Path
 from torchrl_teleop.files import atomic_write_json
 from torchrl_teleop.link import LinkConfig, load_trace, run_live
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # recipes/utils.py
-from utils import git_commit  # noqa: E402
+from torchrl_teleop.files import git_commit  # noqa: E402
 
 
 def parse_args(argv=None):
@@ -103,7 +102,7 @@ def policy_env_kwargs(spec: str) -> dict:
     if spec in ("predictive", "jacobian", "zero"):
         return {}
     if spec.endswith(".pt") or Path(spec).is_file():
-        from torchrl_teleop.experiment import load_policy
+        from torchrl_teleop.policies import load_policy
 
         return dict(load_policy(spec)[1].get("env_kwargs") or {})
     from torchrl_teleop import pretrained

@@ -134,7 +134,7 @@ def delay_transforms(algorithm: str, delay: DelayConfig, env_kwargs: dict | None
     """The delay transforms of ``algorithm``: none for delay-free SAC, the two channels
     for Mapping, the two channels and the augmented state for BSAC, SACAS, AD-SAC and
     VDPO, and for predictive BSAC (``"pbsac"``) the augmented state with the nominal-model
-    forecast appended (:class:`~torchrl_teleop.controllers.NominalForecast`, a model of the
+    forecast appended (:class:`~torchrl_teleop.modules.controllers.NominalForecast`, a model of the
     FreeFloating robot of ``env_kwargs``: its mode and physics settings); for residual
     predictive BSAC (``"rbsac"``) the forecast and the predictive controller's command from
     it (:data:`RESIDUAL_BASE_GAINS`), the base its residual actor starts from."""
@@ -150,7 +150,7 @@ def delay_transforms(algorithm: str, delay: DelayConfig, env_kwargs: dict | None
     if POLICY_KEY[algorithm] == "augmented":
         forecast = None
         if algorithm in FORECAST_ALGORITHMS:
-            from torchrl_teleop.controllers import JacobianLaw, NominalForecast, RobotModel
+            from torchrl_teleop.modules.controllers import JacobianLaw, NominalForecast, RobotModel
 
             if delay.age_scale != "link":  # the forecast reads the age as the predictor does: over A + 1
                 raise ValueError(f"algorithm={algorithm!r} needs the delay's age_scale='link' (its forecast decodes "

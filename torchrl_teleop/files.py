@@ -1,5 +1,6 @@
-"""Atomic writes: a reader sees the old file or the new one, never half of one; the
-result follows the umask.
+"""Files: atomic writes (a reader sees the old file or the new one, never half of one; the
+result follows the umask) and the provenance a result records (:func:`git_commit`,
+:func:`repo_relative`).
 
 Example:
     >>> import tempfile, pathlib, json
@@ -14,6 +15,7 @@ from __future__ import annotations
 
 import json
 import os
+import subprocess
 import tempfile
 from pathlib import Path
 
@@ -78,3 +80,42 @@ def figure_png(fig, dpi: int = 110, **savefig_kwargs) -> bytes:
 
 def atomic_write_json(obj, path) -> None:
     atomic_write_bytes(path, (json.dumps(obj, indent=2, sort_keys=True) + "\n").encode())
+
+
+#: The checkout this package is imported from (its ``git_commit`` is the provenance of results).
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def repo_relative(path) -> str:
+    """``path`` relative to the git checkout that holds it (the folder with ``.git``), so that a
+    result names its files the same on every machine; unchanged when it is relative already or
+    lies outside any checkout.
+
+    >>> repo_relative(ROOT / "results" / "long_delay")
+    'results/long_delay'
+    >>> repo_relative("results/x.pt"), repo_relative("/nonexistent/x.pt")
+    ('results/x.pt', '/nonexistent/x.pt')
+    """
+    p = Path(path)
+    if not p.is_absolute():
+        return str(path)
+    for parent in p.parents:
+        if (parent / ".git").exists():
+            return p.relative_to(parent).as_posix()
+    return str(path)
+
+
+def git_commit(*paths: str) -> str:
+    """HEAD's short hash, with ``" (<paths> modified since)"`` when the named paths
+    (default: the library, ``torchrl_teleop``) differ from HEAD in the work tree;
+    ``"unknown"`` outside a git checkout."""
+    paths = paths or ("torchrl_teleop",)
+    try:
+        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=ROOT,
+                              check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--", *paths], capture_output=True, text=True,
+                               cwd=ROOT, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    what = "library" if paths == ("torchrl_teleop",) else ", ".join(paths)
+    return head + (f" ({what} modified since)" if dirty else "")

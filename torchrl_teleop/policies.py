@@ -46,7 +46,8 @@ def check_policy_covers(meta: dict, delay: DelayConfig) -> DelayConfig:
 
     Example:
         >>> from dataclasses import asdict
-        >>> from torchrl_teleop.experiment import DelayConfig, check_policy_covers
+        >>> from torchrl_teleop.env_factory import DelayConfig
+        >>> from torchrl_teleop.policies import check_policy_covers
         >>> meta = {"algorithm": "bsac", "delay": asdict(DelayConfig(6, obs_jitter=2, history=10))}
         >>> check_policy_covers(meta, DelayConfig(delay=8)).history
         10

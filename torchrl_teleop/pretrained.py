@@ -19,7 +19,7 @@ Example:
     >>> policy.evaluate(episodes=10, seed=0)["success_rate"]
     1.0
     >>> pretrained.check_env(policy, env)        # passes: the delay stack is the policy's
-    >>> from torchrl_teleop.experiment import DelayConfig, make_env
+    >>> from torchrl_teleop.env_factory import DelayConfig, make_env
     >>> pretrained.check_env(policy, make_env("bsac", DelayConfig(delay=4)))
     Traceback (most recent call last):
     ...
@@ -110,13 +110,13 @@ def delay_stack(env) -> dict:
     """The delay stack of ``env``, read from its transforms' constructor arguments.
 
     ``env``: a TorchRL env (TransformedEnv, nested or not), a
-    :class:`~torchrl_teleop.gym_wrappers.DelayWrapper` or another Gymnasium env. Returns
+    :class:`~torchrl_teleop.envs.wrappers.DelayWrapper` or another Gymnasium env. Returns
     ``{"links": False}`` without delay transforms, else the delays, jitters (largest
     extra delay), the initial commands, whether the augmented state is built and its
     history ``K``.
 
     Example:
-        >>> from torchrl_teleop.experiment import DelayConfig, make_env
+        >>> from torchrl_teleop.env_factory import DelayConfig, make_env
         >>> delay_stack(make_env("mapping", DelayConfig(delay=4, obs_jitter=1)))
         {'links': True, 'obs_delay': 2, 'obs_jitter': 1, 'action_delay': 2, 'action_jitter': 0, 'initial': 'zeros', 'augmented': False}
     """
@@ -228,18 +228,18 @@ class PretrainedPolicy:
         """The TorchRL env it was trained with: FreeFloatingEnv (its training options,
         ``env_overrides`` on top, e.g. ``obstacles=True``) under its delay stack;
         ``transforms_before`` act on the robot side (faults), ``transforms_after`` on the
-        agent side (see :func:`torchrl_teleop.experiment.make_env`)."""
+        agent side (see :func:`torchrl_teleop.env_factory.make_env`)."""
         return make_env(self.algorithm, self.delay, num_envs=num_envs, seed=seed,
                         env_kwargs={**self.env_kwargs, **env_overrides},
                         transforms_before=transforms_before, transforms_after=transforms_after)
 
     def make_gym_env(self, **env_overrides):
         """The same env for Gymnasium: ``FreeFloating-v0`` behind a
-        :class:`~torchrl_teleop.gym_wrappers.DelayWrapper` with its delay stack (no wrapper
+        :class:`~torchrl_teleop.envs.wrappers.DelayWrapper` with its delay stack (no wrapper
         for delay-free SAC); :meth:`act` maps its observations to actions."""
         import gymnasium as gym
 
-        from torchrl_teleop.gym_wrappers import DelayWrapper
+        from torchrl_teleop.envs.wrappers import DelayWrapper
 
         env = gym.make("torchrl_teleop.envs:FreeFloating-v0", **{**self.env_kwargs, **env_overrides})
         if self.algorithm == "sac":
@@ -252,7 +252,7 @@ class PretrainedPolicy:
     def evaluate(self, episodes: int = 100, seed: int = 0, transforms_before=(), transforms_after=(),
                  **env_overrides) -> dict:
         """Success rate, steps and return over ``episodes`` deterministic episodes in its
-        training env (see :func:`torchrl_teleop.experiment.evaluate`)."""
+        training env (see :func:`torchrl_teleop.evaluation.evaluate`)."""
         from torchrl_teleop.evaluation import evaluate
 
         return evaluate(self.actor, self.delay, self.algorithm, episodes=episodes, seed=seed,

@@ -199,9 +199,9 @@ def test_link_schemas_are_delay_config():
     and a section turns into the DelayConfig it describes."""
     import dataclasses
 
-    from train_config import RECIPE_DELAY_NAMES, DelaySection, compose_config, delay_config
+    from torchrl_teleop.trainers.config import RECIPE_DELAY_NAMES, DelaySection, compose_config, delay_config
 
-    from torchrl_teleop.configs import DelayStackConfig
+    from torchrl_teleop.trainers.components import DelayStackConfig
     from torchrl_teleop.env_factory import DelayConfig, delay_fields
 
     lib = delay_fields()

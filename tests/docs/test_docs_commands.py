@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 import yaml
-from train_config import flat_config
+from torchrl_teleop.trainers.config import flat_config
 from _recipes import load_recipe
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -14,11 +14,11 @@ MODULES = sorted(
 )
 # Modules whose docstrings carry examples: a module that loses all of them fails.
 WITH_EXAMPLES = {
-    "torchrl_teleop.configs",
-    "torchrl_teleop.controllers",
+    "torchrl_teleop.trainers.components",
+    "torchrl_teleop.modules.controllers",
     "torchrl_teleop.envs",
     "torchrl_teleop.envs._obstacles",
-    "torchrl_teleop.gym_wrappers",
+    "torchrl_teleop.envs.wrappers",
     "torchrl_teleop.pretrained",
     "torchrl_teleop._checks",
     "torchrl_teleop.algorithms",
@@ -26,7 +26,6 @@ WITH_EXAMPLES = {
     "torchrl_teleop.envs.faults",
     "torchrl_teleop.envs.free_floating",
     "torchrl_teleop.envs.gym",
-    "torchrl_teleop.experiment",
     "torchrl_teleop.link",
     "torchrl_teleop.link._net",
     "torchrl_teleop.link.agent",
@@ -48,6 +47,19 @@ WITH_EXAMPLES = {
     "torchrl_teleop.transforms.augment_state",
     "torchrl_teleop.transforms.faults",
     "torchrl_teleop.transforms.observation_delay",
+    "torchrl_teleop._moved",
+    "torchrl_teleop.modules",
+    "torchrl_teleop.modules.networks",
+    "torchrl_teleop.files",
+    "torchrl_teleop.trainers",
+    "torchrl_teleop.trainers.builders",
+    "torchrl_teleop.trainers.checkpoint",
+    "torchrl_teleop.trainers.config",
+    "torchrl_teleop.trainers.hooks",
+    "torchrl_teleop.trainers.loggers",
+    "torchrl_teleop.trainers.memory",
+    "torchrl_teleop.trainers.run_folder",
+    "torchrl_teleop.trainers.trainer",
 }
 
 
@@ -65,12 +77,14 @@ def test_docstring_examples(name):
         assert result.attempted > 0, name
 
 
-#: The recipes' own modules with examples (recipes/ is on sys.path: pyproject's pytest pythonpath).
-RECIPE_MODULES = ("train_config", "run_folder", "passive_policies")
+#: The scripts under recipes/ whose docstrings carry examples.
+RECIPE_MODULES = ("passive_policies",)
 
 
 @pytest.mark.parametrize("name", RECIPE_MODULES)
 def test_recipe_module_examples(name):
-    module = importlib.import_module(name)
+    from _recipes import load_recipe
+
+    module = load_recipe(name)
     result = doctest.testmod(module, optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)
     assert result.failed == 0 and result.attempted > 0, name

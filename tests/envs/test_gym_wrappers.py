@@ -13,8 +13,9 @@ from torchrl.envs import Compose, TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
 from torchrl_teleop.envs import FreeFloatingEnv
-from torchrl_teleop.experiment import DelayConfig, load_policy
-from torchrl_teleop.gym_wrappers import DelayWrapper
+from torchrl_teleop.env_factory import DelayConfig
+from torchrl_teleop.policies import load_policy
+from torchrl_teleop.envs.wrappers import DelayWrapper
 from torchrl_teleop.transforms import ActionDelay, AugmentState, ObservationDelay
 
 ROOT = Path(__file__).resolve().parents[2]

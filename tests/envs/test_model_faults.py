@@ -12,7 +12,7 @@ import torch
 from torchrl.envs import SerialEnv, TransformedEnv
 from torchrl.envs.utils import check_env_specs
 
-from torchrl_teleop.controllers import RobotModel
+from torchrl_teleop.modules.controllers import RobotModel
 from torchrl_teleop.envs import ActuatorGain, FreeFloatingEnv, JointFriction
 
 

@@ -8,7 +8,7 @@ from torchrl.envs import Compose, TransformedEnv
 
 from torchrl_teleop.envs import FreeFloatingEnv
 from torchrl_teleop.evaluation import evaluate, run_episodes, summarize
-from torchrl_teleop.experiment import DelayConfig, make_env
+from torchrl_teleop.env_factory import DelayConfig, make_env
 from torchrl_teleop.link import LinkConfig
 from torchrl_teleop.link.agent import AugmentedStateBuilder, HoldLast, make_controller
 from torchrl_teleop.link.inprocess import HeldStatePolicy, in_process_env, in_process_evaluate

@@ -11,9 +11,9 @@ import torch
 from _recipes import load_recipe
 
 from torchrl_teleop import pretrained
-from torchrl_teleop.controllers import DelayedJacobianController, PredictiveController
-from torchrl_teleop.experiment import DelayConfig, make_env
-from train_config import compose_config, validate
+from torchrl_teleop.modules.controllers import DelayedJacobianController, PredictiveController
+from torchrl_teleop.env_factory import DelayConfig, make_env
+from torchrl_teleop.trainers.config import compose_config, validate
 
 
 @pytest.fixture(scope="module")

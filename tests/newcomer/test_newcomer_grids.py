@@ -38,7 +38,7 @@ def test_a_fault_randomised_grid_names_its_run_folders():
     g = gs.grid_config("long_delay_dr")
     assert g["algorithms"] == ["bsac-dr"] and not g["sac"]
     folders = {c[3].as_posix() for c in gs.cells(Path(g["root"]), g["seeds"], g["scenarios"], g["algorithms"], g["sac"])}
-    from train_config import compose_config, run_dir
+    from torchrl_teleop.trainers.config import compose_config, run_dir
 
     assert run_dir(compose_config(["+grid=long_delay_dr", "delay=r-32", "seed=2"])).as_posix() in folders
     g = gs.grid_config("long_delay_drf")
@@ -55,7 +55,7 @@ def test_a_fault_randomised_grid_names_its_run_folders():
 def test_a_task_grid_has_a_folder_level_per_task():
     """The bpql grid sweeps a config group of Gymnasium tasks on one link: its cells are
     <root>/<env id>/<link>/<algorithm>-s<seed>, the folders the recipe writes."""
-    from train_config import compose_config, run_dir
+    from torchrl_teleop.trainers.config import compose_config, run_dir
 
     g = gs.grid_config("bpql")
     assert g["scenarios"] == ["InvertedPendulum-v5/d9-o5-jo0-ja0", "HalfCheetah-v5/d9-o5-jo0-ja0"]

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 from _recipes import SHORT_EPISODES, load_recipe
 
-from train_config import compose_config, run_dir, validate
+from torchrl_teleop.trainers.config import compose_config, run_dir, validate
 
 ROOT = Path(__file__).resolve().parents[2]
 

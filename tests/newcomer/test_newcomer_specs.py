@@ -62,7 +62,7 @@ def test_bsac_loss_refuses_an_actor_with_batched_bounds_and_names_the_fix():
 
 
 def test_delay_wrapper_refuses_a_discrete_action_space_when_built():
-    from torchrl_teleop.gym_wrappers import DelayWrapper
+    from torchrl_teleop.envs.wrappers import DelayWrapper
 
     with pytest.raises((TypeError, ValueError), match=r"action space.*Discrete.*Box"):
         DelayWrapper(gym.make("CartPole-v1"), delay=2)

@@ -12,9 +12,10 @@ from tensordict.nn import NormalParamExtractor
 from torch import nn
 from torchrl.envs.utils import ExplorationType, check_env_specs, set_exploration_type
 
-from torchrl_teleop.controllers import JacobianLaw, NominalForecast, PredictiveController
+from torchrl_teleop.modules.controllers import JacobianLaw, NominalForecast, PredictiveController
 from torchrl_teleop.env_factory import RESIDUAL_BASE_GAINS
-from torchrl_teleop.experiment import DelayConfig, load_policy, make_env, save_policy
+from torchrl_teleop.env_factory import DelayConfig, make_env
+from torchrl_teleop.policies import load_policy, save_policy
 from torchrl_teleop.modules import ResidualBox, make_actor, make_critic
 from torchrl_teleop.objectives import BSACLoss, bsac_keys
 from torchrl_teleop.objectives.bsac import sample_tanh_gaussian

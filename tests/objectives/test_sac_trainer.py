@@ -10,7 +10,7 @@ from torchrl.envs import RewardSum
 from torchrl.objectives import SoftUpdate
 from torchrl.record.loggers import CSVLogger
 
-from torchrl_teleop.experiment import DelayConfig, make_env
+from torchrl_teleop.env_factory import DelayConfig, make_env
 from torchrl_teleop.modules import make_actor, make_critic
 from torchrl_teleop.objectives import BSACLoss
 

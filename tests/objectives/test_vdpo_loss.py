@@ -512,7 +512,7 @@ def test_state_dict_round_trip():
 
 
 def test_on_rows_of_the_real_delayed_env():
-    from torchrl_teleop.experiment import DelayConfig, make_env
+    from torchrl_teleop.env_factory import DelayConfig, make_env
 
     env = make_env("bsac", DelayConfig(delay=6), num_envs=2, seed=0)
     torch.manual_seed(0)

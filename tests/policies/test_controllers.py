@@ -7,8 +7,8 @@ import pytest
 import torch
 from torchrl.envs.utils import step_mdp
 
-import torchrl_teleop.controllers
-from torchrl_teleop.controllers import (
+import torchrl_teleop.modules.controllers
+from torchrl_teleop.modules.controllers import (
     DelayedJacobianController,
     JacobianLaw,
     PredictiveController,
@@ -18,7 +18,8 @@ from torchrl_teleop.controllers import (
 )
 from torchrl_teleop.envs import FreeFloatingEnv, FreeFloatingSim, SimConfig
 from torchrl_teleop.envs.scripted import scripted_action
-from torchrl_teleop.experiment import DelayConfig, evaluate, make_env
+from torchrl_teleop.env_factory import DelayConfig, make_env
+from torchrl_teleop.evaluation import evaluate
 from torchrl_teleop.transforms import CommInterruption, PacketLoss
 
 
@@ -233,6 +234,6 @@ def test_predictor_beats_the_naive_law_under_a_long_delay():
 
 
 def test_docstring_examples():
-    result = doctest.testmod(torchrl_teleop.controllers, optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)
+    result = doctest.testmod(torchrl_teleop.modules.controllers, optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)
     assert result.attempted > 0
     assert result.failed == 0

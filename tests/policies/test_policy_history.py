@@ -6,7 +6,9 @@ import pytest
 import torch
 
 from torchrl_teleop.envs import OBS_DIM as _OBS_DIMS
-from torchrl_teleop.experiment import DelayConfig, check_policy_covers, evaluate, load_policy, policy_history, save_policy
+from torchrl_teleop.env_factory import DelayConfig
+from torchrl_teleop.evaluation import evaluate
+from torchrl_teleop.policies import check_policy_covers, load_policy, policy_history, save_policy
 from torchrl_teleop.modules import make_actor
 from torchrl_teleop.envs import FreeFloatingEnv
 
@@ -70,7 +72,7 @@ def test_one_long_history_policy_serves_delays_2_to_8(tmp_path):
 
 
 def _ages_and_features(delay, steps=30):
-    from torchrl_teleop.experiment import make_env
+    from torchrl_teleop.env_factory import make_env
 
     env = make_env("bsac", delay, num_envs=2, seed=0)
     td = env.rollout(steps)

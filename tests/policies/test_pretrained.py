@@ -12,8 +12,8 @@ from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_teleop import pretrained
-from torchrl_teleop.experiment import DelayConfig, make_env
-from torchrl_teleop.gym_wrappers import DelayWrapper
+from torchrl_teleop.env_factory import DelayConfig, make_env
+from torchrl_teleop.envs.wrappers import DelayWrapper
 from torchrl_teleop.transforms import ObservationNoise
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -5,7 +5,11 @@ import pytest
 import torch
 from _recipes import SMALL_RUN, load_recipe
 
-from torchrl_teleop.experiment import DelayConfig, evaluate, load_policy
+from torchrl_teleop.env_factory import DelayConfig
+
+from torchrl_teleop.evaluation import evaluate
+
+from torchrl_teleop.policies import load_policy
 
 SMALL = SMALL_RUN
 

@@ -52,7 +52,7 @@ def test_crossq_options_refused_where_they_do_not_apply(tmp_path, recipe, overri
 
 
 def test_the_defaults_keep_the_target_critic():
-    from train_config import compose_config
+    from torchrl_teleop.trainers.config import compose_config
 
     cfg = compose_config([])
     assert (cfg.optim.crossq, cfg.optim.actor_every, cfg.optim.adam_beta1) == (False, 1, 0.9)
@@ -62,7 +62,7 @@ def test_the_crossq_preset_is_the_benchmarks_variant(monkeypatch):
     """+preset=crossq trains what docs/benchmarks.md measured as "crossq_p" (CrossQ with the
     Polyak-averaged actor), and +preset=paper the recipe's defaults."""
     from _recipes import ROOT
-    from train_config import compose_config, validate
+    from torchrl_teleop.trainers.config import compose_config, validate
 
     monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
     from training_efficiency import VARIANTS

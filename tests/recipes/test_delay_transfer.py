@@ -8,7 +8,8 @@ import torch
 
 from _recipes import load_recipe
 from torchrl_teleop.envs import OBS_DIM, FreeFloatingEnv
-from torchrl_teleop.experiment import DelayConfig, save_policy
+from torchrl_teleop.env_factory import DelayConfig
+from torchrl_teleop.policies import save_policy
 from torchrl_teleop.modules import make_actor
 
 dt = load_recipe("delay_transfer")

@@ -6,7 +6,11 @@ from pathlib import Path
 import pytest
 import torch
 
-from torchrl_teleop.experiment import POLICY_KEY, DelayConfig, evaluate, load_policy, make_env, save_policy
+from torchrl_teleop.env_factory import POLICY_KEY, DelayConfig, make_env
+
+from torchrl_teleop.evaluation import evaluate
+
+from torchrl_teleop.policies import load_policy, save_policy
 from torchrl_teleop.modules import make_actor
 from _recipes import load_recipe
 

@@ -160,7 +160,7 @@ def test_status_estimates_from_the_cells_finished_last(tmp_path, capsys):
 def test_grids_pin_the_paper_learner(grid):
     """The grids' cells were trained (or, for BPQL's, are compared) with the paper's learner:
     one-step targets, plain critics, learning rate 3e-4, whatever the recipe's defaults are."""
-    from train_config import compose_config
+    from torchrl_teleop.trainers.config import compose_config
 
     cfg = compose_config([f"+grid={grid}"])
     assert (cfg.optim.n_step, cfg.network.layer_norm, cfg.optim.lr, cfg.optim.target_entropy, cfg.optim.utd, cfg.optim.batch_size) == \

@@ -19,7 +19,7 @@ from torchrl.envs.utils import check_env_specs
 
 from torchrl_teleop.env_factory import DelayConfig, env_action_spec, env_max_steps, make_env
 from torchrl_teleop.policies import load_policy, policy_env
-from train_config import compose_config, run_dir, validate
+from torchrl_teleop.trainers.config import compose_config, run_dir, validate
 from torchrl_teleop.transforms import ActionDelay, AugmentState, ObservationDelay
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -10,10 +10,10 @@ import torch
 from _recipes import load_recipe
 
 from torchrl_teleop.envs import FreeFloatingEnv
-from torchrl_teleop.experiment import DelayConfig, make_env
+from torchrl_teleop.env_factory import DelayConfig, make_env
 from torchrl_teleop.modules import make_actor
 from torchrl_teleop.policies import save_policy
-from train_config import compose_config, run_dir, scenario_name, validate
+from torchrl_teleop.trainers.config import compose_config, run_dir, scenario_name, validate
 
 ld = load_recipe("evaluate_long_delay")
 

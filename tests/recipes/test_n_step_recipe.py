@@ -76,7 +76,7 @@ def test_vdpo_n_step_rows_shift_only_the_reference_target(tmp_path, recipe):
 
 
 def test_the_defaults_are_the_papers_one_step_learner():
-    from train_config import compose_config
+    from torchrl_teleop.trainers.config import compose_config
 
     cfg = compose_config([])
     assert (cfg.optim.n_step, cfg.network.layer_norm, cfg.optim.lr, cfg.optim.target_entropy) == (1, False, 3e-4, None)

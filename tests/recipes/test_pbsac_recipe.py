@@ -5,7 +5,11 @@ import pytest
 import torch
 from _recipes import load_recipe, small_run
 
-from torchrl_teleop.experiment import DelayConfig, evaluate, load_policy
+from torchrl_teleop.env_factory import DelayConfig
+
+from torchrl_teleop.evaluation import evaluate
+
+from torchrl_teleop.policies import load_policy
 
 
 @pytest.fixture(scope="module")

@@ -7,8 +7,12 @@ import pytest
 import torch
 from _recipes import load_recipe
 
-from torchrl_teleop.experiment import DelayConfig, evaluate, load_policy
-from train_config import compose_config, run_dir
+from torchrl_teleop.env_factory import DelayConfig
+
+from torchrl_teleop.evaluation import evaluate
+
+from torchrl_teleop.policies import load_policy
+from torchrl_teleop.trainers.config import compose_config, run_dir
 
 SMALL = ["env.num_envs=2", "collector.frames_per_batch=50", "collector.init_random_frames=200", "optim.batch_size=32",
          "network.hidden=32", "eval.every=200", "eval.episodes=2", "eval.final_episodes=2", "run.checkpoint_every=200",

@@ -9,9 +9,13 @@ import pytest
 import torch
 from _recipes import load_recipe, small_run
 
-from torchrl_teleop.experiment import DelayConfig, evaluate, load_policy
+from torchrl_teleop.env_factory import DelayConfig
+
+from torchrl_teleop.evaluation import evaluate
+
+from torchrl_teleop.policies import load_policy
 from torchrl_teleop.objectives import ADSACLoss, VDPOLoss
-from train_config import compose_config, validate
+from torchrl_teleop.trainers.config import compose_config, validate
 
 SMALL = small_run("eval.every=150", "buffer.size=2000", "delay=c-4")
 

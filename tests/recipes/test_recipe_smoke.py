@@ -150,7 +150,7 @@ def test_resume_cuts_metrics_and_snapshots_back_to_the_checkpoint(tmp_path, reci
     recipe.main(["collector.total_frames=200", f"run.out_dir={tmp_path / 'ref'}", *SMALL, "run.checkpoint_every=200"])
     shutil.copy(tmp_path / "ref" / "checkpoint.pt", out / "checkpoint.pt")
     (out / "eval.json").unlink()
-    from torchrl_teleop.experiment import load_policy
+    from torchrl_teleop.policies import load_policy
 
     assert load_policy(out / "policy_best.pt")[1]["frames"] == 300  # from the stretch the checkpoint lost
     recipe.main([f"run.resume={out}", "collector.total_frames=200"])  # no frames to add: the final evaluation only
@@ -196,7 +196,7 @@ def test_recipe_obstacle_task_uses_c_obs(tmp_path, recipe):
     out = tmp_path / "obs"
     recipe.main(["env.obstacles=true", "env.c_obs=-7", "env.w_time=-0.5", "collector.total_frames=150",
                  f"run.out_dir={out}", *SMALL])
-    from torchrl_teleop.experiment import load_policy
+    from torchrl_teleop.policies import load_policy
 
     rows = _rows(out / "metrics.csv")
     assert 0.0 <= float(rows[-1]["eval_collision"]) <= 1.0
@@ -254,7 +254,7 @@ def test_recipe_logs_through_torchrl_loggers(tmp_path, recipe, backend):
 
 
 def test_init_policy_starts_the_actor_from_a_policy_file(tmp_path, recipe):
-    from torchrl_teleop.experiment import load_policy
+    from torchrl_teleop.policies import load_policy
 
     src = ROOT / "results" / "bsac_d6_policy.pt"
     with pytest.raises(ValueError, match="run.init_policy"):
@@ -275,7 +275,8 @@ def test_init_policy_starts_the_actor_from_a_policy_file(tmp_path, recipe):
 def test_evaluate_terminate_on_collision_flag(tmp_path, evaluate_script):
     """--terminate-on-collision 0/1 overrides how the policy was trained; without obstacles it is refused."""
     from torchrl_teleop.envs import OBS_DIM, FreeFloatingEnv
-    from torchrl_teleop.experiment import DelayConfig, save_policy
+    from torchrl_teleop.env_factory import DelayConfig
+    from torchrl_teleop.policies import save_policy
     from torchrl_teleop.modules import make_actor
 
     torch.manual_seed(0)
@@ -304,7 +305,7 @@ def test_evaluate_terminate_on_collision_flag(tmp_path, evaluate_script):
 
 def test_actor_warmup_trains_the_critic_only_then_everything(tmp_path, recipe):
     """optim.actor_warmup=N: the first N updates leave the actor and alpha exactly as they were."""
-    from torchrl_teleop.experiment import load_policy
+    from torchrl_teleop.policies import load_policy
 
     src = ROOT / "results" / "bsac_d6_policy.pt"
     a, _ = load_policy(src)
@@ -329,7 +330,7 @@ def test_actor_warmup_trains_the_critic_only_then_everything(tmp_path, recipe):
 
 
 def test_actor_lr_sets_the_actors_rate_only(tmp_path, recipe):
-    from torchrl_teleop.experiment import load_policy
+    from torchrl_teleop.policies import load_policy
 
     src = ROOT / "results" / "bsac_d6_policy.pt"
     out = tmp_path / "slow"

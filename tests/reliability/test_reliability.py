@@ -310,7 +310,7 @@ def test_corrupt_checkpoint_is_one_clear_error_naming_the_file(tmp_path, recipe,
 
 @pytest.mark.parametrize("content", [b"", b"not a zip", "truncated"])
 def test_corrupt_policy_is_one_clear_error_naming_the_file(tmp_path, finished_run, content):
-    from torchrl_teleop.experiment import load_policy
+    from torchrl_teleop.policies import load_policy
 
     pol = tmp_path / "policy.pt"
     pol.write_bytes((finished_run / "policy.pt").read_bytes()[:300] if content == "truncated" else content)
@@ -319,7 +319,7 @@ def test_corrupt_policy_is_one_clear_error_naming_the_file(tmp_path, finished_ru
 
 
 def test_a_policy_whose_weights_do_not_fit_its_metadata_is_refused(tmp_path, finished_run):
-    from torchrl_teleop.experiment import load_policy
+    from torchrl_teleop.policies import load_policy
 
     blob = torch.load(finished_run / "policy.pt", weights_only=True)
     blob["meta"]["hidden"] = [64, 64]
@@ -350,7 +350,7 @@ def test_status_names_a_corrupt_eval_file(tmp_path):
 
 
 def test_files_follow_the_umask(tmp_path):
-    from torchrl_teleop.experiment import atomic_write_json
+    from torchrl_teleop.files import atomic_write_json
 
     old = os.umask(0o022)
     try:

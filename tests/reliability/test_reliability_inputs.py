@@ -11,10 +11,10 @@ from tensordict import TensorDict
 
 from torchrl_teleop.env_factory import DelayConfig
 from torchrl_teleop.envs import FreeFloatingEnv
-from torchrl_teleop.experiment import make_env
+from torchrl_teleop.env_factory import make_env
 from torchrl_teleop.modules import make_actor
 from torchrl_teleop.policies import load_policy, save_policy
-from run_folder import RunLock
+from torchrl_teleop.trainers.run_folder import RunLock
 
 IN_DIM = 37 + 6 * 3 + 1
 
@@ -135,7 +135,7 @@ def test_yaml_aliases_in_a_run_config_are_refused_before_expansion(tmp_path, tex
     composed (any composition, yaml's or OmegaConf's, fails this test)."""
     import yaml
     from omegaconf import OmegaConf
-    from train_config import load_run_config
+    from torchrl_teleop.trainers.config import load_run_config
 
     def composed(*a, **k):
         raise AssertionError("the YAML was composed before its aliases were refused")
@@ -150,7 +150,7 @@ def test_yaml_aliases_in_a_run_config_are_refused_before_expansion(tmp_path, tex
 
 
 def test_an_oversized_or_far_linked_run_config_is_refused(tmp_path):
-    from train_config import load_run_config
+    from torchrl_teleop.trainers.config import load_run_config
 
     (tmp_path / "config.yaml").write_text("algorithm: bsac\n# " + "x" * (2 << 20) + "\n")
     with pytest.raises(ValueError, match="config.yaml is larger than"):
@@ -209,7 +209,7 @@ def test_a_reset_mask_of_the_wrong_shape_is_named():
 def test_delay_wrapper_seeds_are_integers_of_any_size():
     import gymnasium as gym
 
-    from torchrl_teleop.gym_wrappers import DelayWrapper
+    from torchrl_teleop.envs.wrappers import DelayWrapper
 
     env = DelayWrapper(gym.make("torchrl_teleop.envs:FreeFloating-v0"), delay=6)
     for bad in (1.5, True, "3"):
@@ -224,7 +224,7 @@ def test_delay_wrapper_seeds_are_integers_of_any_size():
 
 
 def test_run_threads_is_bounded_by_the_cores(tmp_path):
-    from train_config import compose_config, validate
+    from torchrl_teleop.trainers.config import compose_config, validate
 
     cfg = compose_config([f"run.threads={100_000}", f"run.out_dir={tmp_path / 'x'}"])
     with pytest.raises(ValueError, match=rf"run.threads=100000 .* allowed values: 1..{os.cpu_count()}"):
@@ -233,7 +233,7 @@ def test_run_threads_is_bounded_by_the_cores(tmp_path):
 
 
 def test_a_deeply_nested_eval_json_is_one_clear_error(tmp_path):
-    from run_folder import read_json
+    from torchrl_teleop.trainers.run_folder import read_json
 
     (tmp_path / "eval.json").write_text("[" * 100_000 + "]" * 100_000)
     with pytest.raises(ValueError, match="eval.json is not valid JSON"):

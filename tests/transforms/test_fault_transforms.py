@@ -565,7 +565,7 @@ class TestDownlinkFaults:
             env.reset()
 
     def test_experiment_make_env(self):
-        from torchrl_teleop.experiment import DelayConfig, make_env
+        from torchrl_teleop.env_factory import DelayConfig, make_env
 
         env = make_env("bsac", DelayConfig(delay=6), num_envs=2, seed=0, transforms_after=[PacketLoss(1.0)])
         td = env.rollout(10)
@@ -613,7 +613,9 @@ def test_robustness_recipe_smoke(tmp_path, monkeypatch):
     import sys
     from pathlib import Path
 
-    from torchrl_teleop.experiment import DelayConfig, save_policy
+    from torchrl_teleop.env_factory import DelayConfig
+
+    from torchrl_teleop.policies import save_policy
     from torchrl_teleop.modules import make_actor
 
     delay = DelayConfig(delay=2)

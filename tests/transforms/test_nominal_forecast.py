@@ -7,8 +7,8 @@ import pytest
 import torch
 from torchrl.envs.utils import check_env_specs
 
-from torchrl_teleop.controllers import NominalForecast, PredictiveController
-from torchrl_teleop.experiment import DelayConfig, make_env
+from torchrl_teleop.modules.controllers import NominalForecast, PredictiveController
+from torchrl_teleop.env_factory import DelayConfig, make_env
 from torchrl_teleop.transforms import AugmentState
 
 N_OBS = 37

@@ -421,7 +421,7 @@ def test_rollout_with_a_policy_that_requires_grad(algorithm):
     policy's action carries a graph, the delay state must not (it used to raise "a view
     was created in no_grad mode and is being modified inplace")."""
     from torchrl_teleop.envs import FreeFloatingEnv
-    from torchrl_teleop.experiment import POLICY_KEY, DelayConfig, make_env
+    from torchrl_teleop.env_factory import POLICY_KEY, DelayConfig, make_env
     from torchrl_teleop.modules import make_actor
     from torchrl_teleop.transforms import ActionNoise
 

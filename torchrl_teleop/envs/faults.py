@@ -10,7 +10,7 @@ decay), as :class:`~torchrl_teleop.envs.FreeFloatingEnv` has.
 Example (Table III, a 30 kg base under delay 6)::
 
     >>> from torchrl_teleop.envs import BaseMass
-    >>> from torchrl_teleop.experiment import DelayConfig, make_env
+    >>> from torchrl_teleop.env_factory import DelayConfig, make_env
     >>> env = make_env("bsac", DelayConfig(delay=6), num_envs=2, seed=0, transforms_before=[BaseMass(30.0)])
     >>> _ = env.reset()
     >>> env.base_env.base_mass().tolist()
@@ -328,7 +328,7 @@ class _ModelFault(Transform):
     time the fault meets that model), so repeated resets do not compound.
 
     :meth:`apply_to` makes the same edit on any ``mujoco.MjModel``, for example
-    the model copy of a :class:`~torchrl_teleop.controllers.RobotModel`, which
+    the model copy of a :class:`~torchrl_teleop.modules.controllers.RobotModel`, which
     gives a predictor the true model (an oracle).
     """
 

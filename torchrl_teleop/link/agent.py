@@ -194,7 +194,7 @@ def make_controller(spec: str, link) -> _Controller:
     tuned gains), ``"jacobian"`` (the naive law on the held observation) or
     ``"zero"`` (zero torque). The history ``K`` of a policy is its own; a
     controller's is the link's (``d_o + xi_o + d_a + xi_a``)."""
-    from torchrl_teleop.controllers import DelayedJacobianController, JacobianLaw, PredictiveController
+    from torchrl_teleop.modules.controllers import DelayedJacobianController, JacobianLaw, PredictiveController
     from torchrl_teleop.algorithms import FORECAST_ALGORITHMS, POLICY_KEY
     from torchrl_teleop.env_factory import DelayConfig
     from torchrl_teleop.policies import load_policy
@@ -224,7 +224,7 @@ def make_controller(spec: str, link) -> _Controller:
     if meta["algorithm"] in FORECAST_ALGORITHMS:
         raise ValueError(f"policy={spec!r} is a predictive BSAC policy (algorithm {meta['algorithm']!r}): its input carries the "
                          "nominal-model forecast, which the live link's state builder does not compute; evaluate it "
-                         "with recipes/evaluate.py or torchrl_teleop.experiment.evaluate")
+                         "with recipes/evaluate.py or torchrl_teleop.evaluation.evaluate")
     actor.eval()
     in_key = POLICY_KEY[meta["algorithm"]]
     K = policy_history(meta)

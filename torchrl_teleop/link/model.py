@@ -5,7 +5,7 @@ the parameters of the delay transforms: the downlink (telemetry) delay ``d_o``
 and uplink (command) delay ``d_a`` in control steps, a uniform jitter ``0..xi``
 steps, packet loss, periodic blackouts, reordering, duplication, and trace
 replay (one-way delays in ms, converted to steps). :meth:`LinkConfig.delay_config`
-gives the :class:`~torchrl_teleop.experiment.DelayConfig` of the same link and
+gives the :class:`~torchrl_teleop.env_factory.DelayConfig` of the same link and
 :func:`in_process_transforms` the ObservationDelay / ActionDelay pair that
 simulate it in one process.
 
@@ -246,7 +246,7 @@ class LinkConfig:
         return d.duplicate > 0 and self._rng[which].random() < d.duplicate
 
     def delay_config(self, history: int | None = None):
-        """The :class:`~torchrl_teleop.experiment.DelayConfig` of this link (for a
+        """The :class:`~torchrl_teleop.env_factory.DelayConfig` of this link (for a
         trace: ``d_o`` its smallest delay, ``xi_o`` the rest)."""
         from torchrl_teleop.env_factory import DelayConfig
 

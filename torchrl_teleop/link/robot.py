@@ -24,7 +24,7 @@ when each command arrived and its packet counts go to the launcher.
 
 Example (the robot's episodes start where evaluate's robots start):
     >>> import numpy as np
-    >>> from torchrl_teleop.experiment import DelayConfig, make_env
+    >>> from torchrl_teleop.env_factory import DelayConfig, make_env
     >>> from torchrl_teleop.link.robot import make_robot
     >>> first = make_env("bsac", DelayConfig(6), num_envs=3, seed=0).reset()["belief"].numpy()
     >>> sim = make_robot(seed=0)

@@ -208,6 +208,18 @@ class BSACUpdater:
             plan.append((group, ps, [s["exp_avg"] for s in st], [s["exp_avg_sq"] for s in st], [s["step"] for s in st]))
         return (opt.state, opt.state[self._params[0]]["exp_avg"], plan)
 
+    @property
+    def step_count(self) -> int:
+        """The updates made so far; it sets the phase of the policy delay (``actor_every``),
+        so a resumed training sets it to its own count."""
+        return self._steps
+
+    @step_count.setter
+    def step_count(self, value: int) -> None:
+        if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+            raise ValueError(f"step_count must be an integer >= 0, got {value!r}")
+        self._steps = value
+
     @torch.no_grad()
     def soft_update(self) -> None:
         """target <- target + tau * (online - target), for every critic tensor at once."""
@@ -308,6 +320,9 @@ class LossUpdater:
         self.loss = loss
         self.optimizer = torch.optim.Adam(loss.param_groups(check_positive("lr", lr), actor_lr=actor_lr))
         self.target = SoftUpdate(loss, tau=tau)
+
+    #: The updates made so far (no phase to keep: every update steps every group).
+    step_count = 0
 
     def update(self, td: TensorDictBase) -> dict:
         out = self.loss(td)

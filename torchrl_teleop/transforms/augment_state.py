@@ -82,7 +82,7 @@ class AugmentState(EnvStatefulTransform):
     ValueError. A longer one is a first-class choice: a policy trained with
     ``history=10`` reads the same input on every link whose
     ``d_o + xi_o + d_a + xi_a <= 10``, so one policy can serve several delays
-    (see :func:`torchrl_teleop.experiment.check_policy_covers`).
+    (see :func:`torchrl_teleop.policies.check_policy_covers`).
 
     The siblings are found when the transform is attached (``set_container``)
     and found again whenever it is attached anew (a ``clone()`` on another env,
@@ -123,7 +123,7 @@ class AugmentState(EnvStatefulTransform):
             optional): names of the written keys.
         reset_key (NestedKey, optional): the env's reset key, if several.
         forecast (callable, optional): a feature of x_t appended to it, for
-            example :class:`~torchrl_teleop.controllers.NominalForecast` (the
+            example :class:`~torchrl_teleop.modules.controllers.NominalForecast` (the
             nominal-model prediction of the current state, predictive BSAC's
             input): called on x_t (..., n_x), it returns (..., ``forecast.width``)
             values, and the written states are ``(x_t, forecast(x_t))``; the
@@ -186,7 +186,7 @@ class AugmentState(EnvStatefulTransform):
             width = getattr(forecast, "width", None)
             if not callable(forecast) or isinstance(width, bool) or not isinstance(width, int) or width < 1:
                 raise TypeError(f"forecast={forecast!r} must be None or a callable with an integer attribute width "
-                                ">= 1 (e.g. torchrl_teleop.controllers.NominalForecast(delay))")
+                                ">= 1 (e.g. torchrl_teleop.modules.controllers.NominalForecast(delay))")
         self.forecast = forecast
         self._n_f = 0 if forecast is None else forecast.width
         self._resolved = False

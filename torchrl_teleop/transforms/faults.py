@@ -35,7 +35,7 @@ their link's channel. Random draws use torch's global generator, so
 Example (Table IV, joint 1 failing 10 of every 20 steps, under delay 6)::
 
     >>> import torch
-    >>> from torchrl_teleop.experiment import DelayConfig, make_env
+    >>> from torchrl_teleop.env_factory import DelayConfig, make_env
     >>> from torchrl_teleop.transforms import PeriodicJointFailure, PacketLoss
     >>> env = make_env("bsac", DelayConfig(delay=6), num_envs=2, seed=0,
     ...                transforms_before=[PeriodicJointFailure(10, joints=[0])],

@@ -2,7 +2,7 @@
 
 They read the keys a learned policy reads (docs/keys.md) and write ``"action"``,
 so the same env, delay and fault transforms and the same evaluator
-(:func:`torchrl_teleop.experiment.evaluate`) serve them and the learned
+(:func:`torchrl_teleop.evaluation.evaluate`) serve them and the learned
 policies alike:
 
 - :class:`DelayedJacobianController`: a generalized-Jacobian reaching law
@@ -48,8 +48,9 @@ every controller sends zero torque.
 
 Example:
     >>> import torch
-    >>> from torchrl_teleop.experiment import DelayConfig, evaluate
-    >>> from torchrl_teleop.controllers import PredictiveController, RobotModel
+    >>> from torchrl_teleop.env_factory import DelayConfig
+    >>> from torchrl_teleop.evaluation import evaluate
+    >>> from torchrl_teleop.modules.controllers import PredictiveController, RobotModel
     >>> delay = DelayConfig(delay=4)
     >>> ctrl = PredictiveController(delay, model=RobotModel(base_mass=60.0))
     >>> res = evaluate(ctrl, delay, "bsac", episodes=2, seed=0, max_steps=30)
@@ -112,7 +113,7 @@ class RobotModel:
     Example:
         >>> import numpy as np
         >>> from torchrl_teleop.envs import FreeFloatingSim, SimConfig
-        >>> from torchrl_teleop.controllers import RobotModel
+        >>> from torchrl_teleop.modules.controllers import RobotModel
         >>> sim = FreeFloatingSim(SimConfig(num_envs=1), seed=0)
         >>> s0 = sim.observe()[0]
         >>> s1 = sim.step(np.full((1, 3), 0.2))["observation"][0]
@@ -213,7 +214,7 @@ class JacobianLaw:
     clipped to the torque limits.
 
     Example:
-        >>> from torchrl_teleop.controllers import JacobianLaw, RobotModel
+        >>> from torchrl_teleop.modules.controllers import JacobianLaw, RobotModel
         >>> law = JacobianLaw(gain=1.5, vmax=0.25, kd=3.0)
         >>> law(RobotModel()).shape
         (3,)
@@ -242,7 +243,7 @@ def decode_augmented(x: np.ndarray, obs_dim: int, history: int, age_cap: int, n_
 
     Example:
         >>> import numpy as np
-        >>> from torchrl_teleop.controllers import decode_augmented
+        >>> from torchrl_teleop.modules.controllers import decode_augmented
         >>> x = np.concatenate([np.ones(37), np.arange(6.0), [0.5]])[None]   # K = 2, A = 1
         >>> obs, window, age = decode_augmented(x, 37, 2, 1)
         >>> window[0].tolist(), age.tolist()
@@ -263,7 +264,7 @@ def _link_layout(delay):
     # Read through DelayConfig's attributes, not an isinstance check: env_factory builds the
     # forecast of predictive BSAC from this module, so this module does not import it.
     if not all(hasattr(delay, a) for a in ("effective_history", "action_delay", "age_cap", "describe")):
-        raise TypeError(f"delay={delay!r} must be a torchrl_teleop.experiment.DelayConfig (the env's link)")
+        raise TypeError(f"delay={delay!r} must be a torchrl_teleop.env_factory.DelayConfig (the env's link)")
     K = delay.effective_history
     if K < 1:
         raise ValueError(f"delay={delay.describe()} has no command window (history K = 0); a predictor needs a delay")
@@ -326,8 +327,8 @@ class DelayedJacobianController(_ModelController):
         law: the reaching law (:class:`JacobianLaw` with its defaults).
 
     Example:
-        >>> from torchrl_teleop.experiment import DelayConfig, make_env
-        >>> from torchrl_teleop.controllers import DelayedJacobianController
+        >>> from torchrl_teleop.env_factory import DelayConfig, make_env
+        >>> from torchrl_teleop.modules.controllers import DelayedJacobianController
         >>> env = make_env("bsac", DelayConfig(delay=2), num_envs=3, seed=0)
         >>> td = env.rollout(5, DelayedJacobianController())
         >>> td["action"].shape
@@ -361,7 +362,7 @@ class PredictiveController(_ModelController):
     reaching law to that predicted state.
 
     Args:
-        delay: the link's :class:`~torchrl_teleop.experiment.DelayConfig`; it fixes
+        delay: the link's :class:`~torchrl_teleop.env_factory.DelayConfig`; it fixes
             the augmented state's layout (history ``K``, the age cap) and the
             uplink delay ``d_a`` that the prediction spans. The same value that
             builds the env (``make_env(..., delay)``).
@@ -374,8 +375,8 @@ class PredictiveController(_ModelController):
     (N, obs_dim; NaN where nothing had been received), for tests and plots.
 
     Example:
-        >>> from torchrl_teleop.experiment import DelayConfig, make_env
-        >>> from torchrl_teleop.controllers import PredictiveController
+        >>> from torchrl_teleop.env_factory import DelayConfig, make_env
+        >>> from torchrl_teleop.modules.controllers import PredictiveController
         >>> delay = DelayConfig(delay=6, obs_jitter=3)            # the r-6 scenario
         >>> env = make_env("bsac", delay, num_envs=2, seed=0)
         >>> td = env.rollout(8, PredictiveController(delay))
@@ -459,7 +460,7 @@ class NominalForecast:
     actor starts from it (:class:`~torchrl_teleop.modules.ResidualBox`).
 
     Args:
-        delay: the link's :class:`~torchrl_teleop.experiment.DelayConfig` (the env's); it
+        delay: the link's :class:`~torchrl_teleop.env_factory.DelayConfig` (the env's); it
             fixes the layout of x_t and the uplink delay the forecast spans.
         model: the :class:`RobotModel` simulated (the nominal robot by default).
         law: the reaching law of the appended command (:class:`JacobianLaw` with its
@@ -468,8 +469,8 @@ class NominalForecast:
 
     Example:
         >>> import torch
-        >>> from torchrl_teleop.experiment import DelayConfig, make_env
-        >>> from torchrl_teleop.controllers import NominalForecast
+        >>> from torchrl_teleop.env_factory import DelayConfig, make_env
+        >>> from torchrl_teleop.modules.controllers import NominalForecast
         >>> delay = DelayConfig(delay=4)
         >>> env = make_env("bsac", delay, num_envs=2, seed=0)
         >>> x = env.rollout(6)["next", "augmented"]          # (2, 6, 37 + 4 x 3 + 1)
@@ -511,8 +512,8 @@ class PredictiveMPC(PredictiveController):
         success_threshold: the capture distance (m) that ends a rollout's cost.
 
     Example:
-        >>> from torchrl_teleop.experiment import DelayConfig, make_env
-        >>> from torchrl_teleop.controllers import PredictiveMPC
+        >>> from torchrl_teleop.env_factory import DelayConfig, make_env
+        >>> from torchrl_teleop.modules.controllers import PredictiveMPC
         >>> delay = DelayConfig(delay=2)
         >>> env = make_env("bsac", delay, num_envs=1, seed=0)
         >>> td = env.rollout(3, PredictiveMPC(delay, horizon=2, gain_scales=(0.5, 1.0)))

@@ -161,7 +161,7 @@ class ResidualBox(nn.Module):
     ``TanhNormal``'s arguments; :class:`~torchrl_teleop.objectives.BSACLoss` samples
     it on its tensor-only path (:meth:`mid_half`). Residual predictive BSAC
     (``algorithm="rbsac"``) reads the predictive controller's command from the forecast
-    (:class:`~torchrl_teleop.controllers.NominalForecast` with ``command=True``).
+    (:class:`~torchrl_teleop.modules.controllers.NominalForecast` with ``command=True``).
 
     Args:
         net: maps the input (..., in_dim) to ``(loc, scale)``, each (..., act_dim).

@@ -1,8 +1,9 @@
-"""The training recipe's structured configuration (Hydra), the delay scenarios of the
-paper's grid, and the run-folder layout.
+"""The trainer's structured configuration (Hydra), its validation, the delay scenarios of
+the paper's grid, and the run-folder naming.
 
 ``recipes/bsac_freefloating.py`` is a Hydra app whose schema is :class:`TrainConfig`,
-registered in Hydra's ConfigStore as ``train_schema``; ``recipes/config.yaml`` sits
+registered in Hydra's ConfigStore as ``train_schema`` (with the component configs of
+:mod:`torchrl_teleop.trainers.components`, one ConfigStore); ``recipes/config.yaml`` sits
 beside the script and names the defaults. The delay scenarios are the config group
 ``delay`` (``c-2`` .. ``c-12``, ``c-16``, ``c-32``, ``c-64``: constant delay d, d_o = d_a = d/2;
 ``r-2`` .. ``r-12``, ``r-16``, ``r-32``, ``r-64``:
@@ -10,7 +11,7 @@ random delay, d_a = d/2 and d_o = d/2 + U{0..d/2}), and each field can be overri
 on the command line (``delay=r-4 delay.obs_jitter=1``).
 
 Example:
-    >>> from train_config import compose_config, validate, run_dir, scenario_name
+    >>> from torchrl_teleop.trainers.config import compose_config, validate, run_dir, scenario_name
     >>> cfg = compose_config(["algorithm=sacas", "delay=r-4", "seed=2"])
     >>> validate(cfg).algorithm, cfg.delay.total, cfg.delay.obs_jitter
     ('sacas', 4, 2)
@@ -27,8 +28,9 @@ from typing import Any, Dict, Optional
 
 from omegaconf import MISSING, DictConfig, OmegaConf
 
-#: Where the recipe's ``config.yaml`` and its config groups (``grid/``) live.
-RECIPE_DIR = Path(__file__).resolve().parent
+#: Where the recipe's ``config.yaml`` and its config groups (``grid/``, ``preset/``) live:
+#: ``recipes/`` of the checkout this package is imported from.
+RECIPE_DIR = Path(__file__).resolve().parents[2] / "recipes"
 #: The scenarios registered in the ``delay`` group.
 SCENARIO_DELAYS = (2, 4, 6, 8, 10, 12, 16, 32, 64)
 IF_EXISTS = ("error", "resume", "overwrite")
@@ -166,9 +168,15 @@ def scenario(kind: str, d: int) -> DelaySection:
 
 
 def register_configs() -> None:
-    """Registers ``train_schema`` and the ``delay`` group in Hydra's ConfigStore (idempotent)."""
+    """Registers ``train_schema``, the ``delay`` group and the component configs
+    (:mod:`torchrl_teleop.trainers.components`: envs, transforms, networks, losses in
+    torchrl's groups) in Hydra's ConfigStore: the library's one Hydra config system
+    (idempotent)."""
     from hydra.core.config_store import ConfigStore
 
+    from torchrl_teleop.trainers.components import register_components
+
+    register_components()
     cs = ConfigStore.instance()
     cs.store(name="train_schema", node=TrainConfig)
     for d in SCENARIO_DELAYS:
@@ -225,16 +233,15 @@ def update_after(cfg: DictConfig) -> int:
 
 def validate(cfg: DictConfig) -> DictConfig:
     """Checks every value up front; raises ValueError naming the key and the allowed values."""
-    from torchrl_teleop.algorithms import BSAC_LOSS_ALGORITHMS, FORECAST_ALGORITHMS, check_algorithm
+    from torchrl_teleop.algorithms import ALGORITHM_SPECS, BSAC_LOSS_ALGORITHMS, algorithm_spec
     from torchrl_teleop.envs import OBSTACLE_LAYOUTS
 
     unknown = _unknown_keys(cfg)
     if unknown:
-        raise ValueError(f"unknown key(s) {unknown}: not in the recipe's schema (recipes/train_config.py: TrainConfig); "
+        raise ValueError(f"unknown key(s) {unknown}: not in the trainer's schema (torchrl_teleop.trainers.TrainConfig); "
                          "check the spelling (python recipes/bsac_freefloating.py --cfg job lists every key)")
 
-    check_algorithm(cfg.algorithm)
-    if cfg.algorithm in FORECAST_ALGORITHMS and cfg.env.name != "freefloating":
+    if algorithm_spec(cfg.algorithm).forecast and cfg.env.name != "freefloating":
         raise ValueError(f"algorithm={cfg.algorithm} forecasts with a model of the FreeFloating robot; env.name={cfg.env.name} "
                          "has none (use algorithm=bsac there)")
     if cfg.logger.backend not in LOGGERS:
@@ -250,6 +257,7 @@ def validate(cfg: DictConfig) -> DictConfig:
     dev = cfg.run.device
     if dev not in ("auto", "cpu") and not str(dev).startswith("cuda"):
         _bad("run.device", dev, "auto, cpu, cuda[:N]")
+    check_seeds(cfg)
     positive = {
         "env.num_envs": cfg.env.num_envs, "collector.total_frames": cfg.collector.total_frames,
         "collector.frames_per_batch": cfg.collector.frames_per_batch, "optim.batch_size": cfg.optim.batch_size,
@@ -295,7 +303,7 @@ def validate(cfg: DictConfig) -> DictConfig:
     if not (math.isfinite(cfg.optim.actor_polyak) and 0 <= cfg.optim.actor_polyak < 1):
         raise ValueError(f"optim.actor_polyak must be in [0, 1) (0: ship the actor itself; e.g. 0.999), "
                          f"got {cfg.optim.actor_polyak}")
-    n_step_algorithms = [*BSAC_LOSS_ALGORITHMS, "vdpo"]  # VDPO: its reference critic's targets
+    n_step_algorithms = [n for n, s in ALGORITHM_SPECS.items() if s.n_step]  # VDPO: its reference critic's targets
     if cfg.optim.n_step > 1 and cfg.algorithm not in n_step_algorithms:
         raise ValueError(f"optim.n_step={cfg.optim.n_step} applies to the algorithms of BSACLoss and to VDPO only; allowed "
                          f"algorithms: {n_step_algorithms} (algorithm={cfg.algorithm} takes optim.n_step=1)")
@@ -336,8 +344,38 @@ def validate(cfg: DictConfig) -> DictConfig:
         raise ValueError(f"run.init_policy={cfg.run.init_policy!r} is not a file (a policy.pt to start the actor from)")
     if cfg.env.terminate_on_collision and not cfg.env.obstacles:
         raise ValueError("env.terminate_on_collision=true needs the obstacle task (env.obstacles=true)")
-    delay_config(cfg)  # validates the link
+    link = delay_config(cfg)  # validates the link
+    from torchrl_teleop.trainers.memory import check_memory, link_bytes
+
+    # Before anything is written: the delay stack's buffers grow with the square of the delay
+    # (a history of K commands in each of the link's slots); the widths are at least one value.
+    check_memory(f"delay.total={link.delay} (delay.obs={link.obs_delay}, jitters {link.obs_jitter}/{link.action_jitter})",
+                 2 * link_bytes(link, obs_dim=1, act_dim=1, batch=cfg.env.num_envs))
     return cfg
+
+
+#: The seed fields of the config: every one must be an integer in [0, MAX_SEED].
+SEED_KEYS = ("seed", "eval.final_seed")
+#: The largest seed (NumPy's seeds are 32-bit).
+MAX_SEED = 2**32 - 1
+
+
+def check_seeds(cfg: DictConfig) -> None:
+    """Every seed field (:data:`SEED_KEYS`) is an integer in ``[0, MAX_SEED]``: a ValueError
+    naming the key otherwise, before anything runs (a bad held-out seed would otherwise fail
+    only at the final evaluation, after the whole training).
+
+    Example:
+        >>> from omegaconf import OmegaConf
+        >>> check_seeds(OmegaConf.create({"seed": 0, "eval": {"final_seed": -5}}))
+        Traceback (most recent call last):
+        ...
+        ValueError: eval.final_seed=-5 must be an integer in [0, 4294967295]
+    """
+    for key in SEED_KEYS:
+        v = OmegaConf.select(cfg, key)
+        if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= MAX_SEED:
+            raise ValueError(f"{key}={v!r} must be an integer in [0, {MAX_SEED}]")
 
 
 #: EnvSection's FreeFloating fields that a Gymnasium or dm_control env refuses when set.
@@ -378,7 +416,7 @@ def env_dir(cfg: DictConfig) -> str:
 
 
 def delay_config(cfg: DictConfig):
-    """The :class:`~torchrl_teleop.experiment.DelayConfig` of ``cfg.delay``."""
+    """The :class:`~torchrl_teleop.env_factory.DelayConfig` of ``cfg.delay``."""
     from torchrl_teleop.env_factory import DelayConfig
 
     from torchrl_teleop.env_factory import delay_fields

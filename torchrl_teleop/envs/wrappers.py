@@ -116,7 +116,7 @@ class DelayWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     Examples:
         >>> import gymnasium as gym
-        >>> from torchrl_teleop.gym_wrappers import DelayWrapper
+        >>> from torchrl_teleop.envs.wrappers import DelayWrapper
         >>> env = DelayWrapper(gym.make("torchrl_teleop.envs:FreeFloating-v0"), delay=6)
         >>> obs, info = env.reset(seed=0)
         >>> obs.shape  # 37 held + 6 x 3 past commands + age feature

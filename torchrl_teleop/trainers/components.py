@@ -26,7 +26,7 @@ jitters, initial commands, history, loss probabilities, keys), not the bookkeepi
 Example:
     >>> from hydra.utils import instantiate
     >>> from torchrl.trainers.algorithms.configs import ComposeConfig, TransformedEnvConfig
-    >>> from torchrl_teleop.configs import (ActionDelayConfig, AugmentStateConfig, FreeFloatingEnvConfig,
+    >>> from torchrl_teleop.trainers.components import (ActionDelayConfig, AugmentStateConfig, FreeFloatingEnvConfig,
     ...                                     ObservationDelayConfig)
     >>> cfg = TransformedEnvConfig(
     ...     base_env=FreeFloatingEnvConfig(num_envs=2, seed=0),
@@ -72,7 +72,7 @@ __all__ = [
     "PacketLossConfig",
     "PeriodicJointFailureConfig",
     "RandomJointFailureConfig",
-    "register_configs",
+    "register_components",
 ]
 
 
@@ -106,7 +106,7 @@ class FreeFloatingEnvConfig(EnvConfig):
     physics_threads: int = 1
     seed: int | None = None
     device: str = "cpu"
-    _target_: str = "torchrl_teleop.configs._make_free_floating_env"
+    _target_: str = "torchrl_teleop.trainers.components._make_free_floating_env"
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -136,7 +136,7 @@ class ObservationDelayConfig(TransformConfig):
     out_keys: Any = None
     age_key: Any = "observation_age"
     belief_key: Any = "belief"
-    _target_: str = "torchrl_teleop.configs._make_observation_delay"
+    _target_: str = "torchrl_teleop.trainers.components._make_observation_delay"
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -161,7 +161,7 @@ class ActionDelayConfig(TransformConfig):
     initial: str = "zeros"
     loss_prob: float = 0.0
     action_key: Any = None
-    _target_: str = "torchrl_teleop.configs._make_action_delay"
+    _target_: str = "torchrl_teleop.trainers.components._make_action_delay"
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -183,7 +183,7 @@ class AugmentStateConfig(TransformConfig):
     observation_keys: Any = None
     action_key: Any = None
     out_key: Any = "augmented"
-    _target_: str = "torchrl_teleop.configs._make_augment_state"
+    _target_: str = "torchrl_teleop.trainers.components._make_augment_state"
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -203,7 +203,7 @@ def _delay_stack_config():
         "DelayStackConfig",
         [("algorithm", str, field(default="bsac"))]
         + [(name, kind, field(default=default)) for name, kind, default in delay_fields()]
-        + [("_target_", str, field(default="torchrl_teleop.configs._make_delay_stack"))],
+        + [("_target_", str, field(default="torchrl_teleop.trainers.components._make_delay_stack"))],
         bases=(TransformConfig,),
         namespace={"__post_init__": lambda self: TransformConfig.__post_init__(self)},
     )
@@ -270,7 +270,7 @@ class PeriodicJointFailureConfig(TransformConfig):
     duration: int = MISSING
     period: int = 20
     joints: list[int] | None = None
-    _target_: str = "torchrl_teleop.configs._make_periodic_joint_failure"
+    _target_: str = "torchrl_teleop.trainers.components._make_periodic_joint_failure"
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -289,7 +289,7 @@ class RandomJointFailureConfig(TransformConfig):
 
     prob: float = MISSING
     joints: list[int] | None = None
-    _target_: str = "torchrl_teleop.configs._make_random_joint_failure"
+    _target_: str = "torchrl_teleop.trainers.components._make_random_joint_failure"
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -318,7 +318,7 @@ class ObservationNoiseConfig(TransformConfig):
 
     std: float = MISSING
     in_keys: Any = None
-    _target_: str = "torchrl_teleop.configs._make_observation_noise"
+    _target_: str = "torchrl_teleop.trainers.components._make_observation_noise"
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -371,7 +371,7 @@ class BSACActorConfig(ModelConfig):
     action_dim: int = 3
     action_low: Any = None
     action_high: Any = None
-    _target_: str = "torchrl_teleop.configs._make_actor"
+    _target_: str = "torchrl_teleop.trainers.components._make_actor"
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -421,7 +421,7 @@ class BSACCriticConfig(ConfigBase):
     num_nets: int = 2
     activation: str = "relu"
     _partial_: bool = False
-    _target_: str = "torchrl_teleop.configs._make_critic"
+    _target_: str = "torchrl_teleop.trainers.components._make_critic"
 
     def __post_init__(self) -> None:
         """Nothing to derive."""
@@ -449,7 +449,7 @@ class BSACLossConfig(LossConfig):
     target_entropy: Any = "auto"
     gamma: float = 0.99
     loss_function: str = "l2"
-    _target_: str = "torchrl_teleop.configs._make_bsac_loss"
+    _target_: str = "torchrl_teleop.trainers.components._make_bsac_loss"
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -497,12 +497,14 @@ _REGISTRY = {
 }
 
 
-def register_configs() -> None:
-    """Store every config in Hydra's ConfigStore (done on import; calling again is harmless)."""
+def register_components() -> None:
+    """Store every component config in Hydra's ConfigStore (done on import; calling again is
+    harmless). :func:`torchrl_teleop.trainers.register_configs` calls it beside the trainer's
+    own schema: one ConfigStore, one registration."""
     cs = ConfigStore.instance()
     for group, nodes in _REGISTRY.items():
         for name, node in nodes.items():
             cs.store(group=group, name=name, node=node)
 
 
-register_configs()
+register_components()
