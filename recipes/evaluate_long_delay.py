@@ -73,7 +73,7 @@ from torchrl_teleop.transforms import PacketLoss, PeriodicJointFailure  # noqa: 
 #: ``none`` (no delay: the delay-free SAC ceiling) and the long links, shortest first.
 SCENARIOS = {"none": DelayConfig(0), **{name: scenario(name) for name in ("c-16", "c-32", "r-32", "c-64")}}
 CLASSICAL = ("jacobian", "predictive", "oracle")
-#: The grid's folder and algorithm name of delay-free SAC (``recipes/train_config.scenario_name``).
+#: The grid's folder and algorithm name of delay-free SAC (``torchrl_teleop.trainers.config.scenario_name``).
 CEILING = ("none", "sac")
 
 

@@ -25,7 +25,6 @@ from pathlib import Path
 from omegaconf import OmegaConf
 
 
-# the recipes' own modules (run_folder, train_config, utils) sit beside this file
 from torchrl_teleop.trainers.run_folder import cell_name, folder_state, read_json
 from torchrl_teleop.trainers.config import fault_label
 
@@ -53,7 +52,7 @@ def grid_config(grid: str = "fig5") -> dict:
         return default if v is None else [x.strip() for x in str(v).split(",") if x.strip()]
 
     algorithms = listed("algorithm", ["bsac"])
-    # a domain-randomised grid's run folders are <algorithm>-dr[f]-s<seed> (train_config.run_dir)
+    # a domain-randomised grid's run folders are <algorithm>-dr[f]-s<seed> (torchrl_teleop.trainers.config.run_dir)
     suffix = fault_label(bool(OmegaConf.select(cfg, "env.randomize_faults")),
                          bool(OmegaConf.select(cfg, "env.randomize_friction")))
     algorithms = [f"{a}{suffix}" for a in algorithms]
@@ -66,7 +65,7 @@ def grid_config(grid: str = "fig5") -> dict:
         scenarios = [link_name(int(d.get("total", 6)), d.get("obs"), int(d.get("obs_jitter", 0)),
                                int(d.get("action_jitter", 0)), d.get("initial", "zeros"))]
     # a swept config group of tasks (+grid/bpql: inverted_pendulum,half_cheetah): each task is a
-    # folder level of its own (train_config.env_dir), <root>/<env id>/<scenario>/...; the budget
+    # folder level of its own (torchrl_teleop.trainers.config.env_dir), <root>/<env id>/<scenario>/...; the budget
     # is the largest task's
     for key in [k for k in params if str(k).startswith("+grid/")]:
         tasks = [OmegaConf.load(RECIPES / "grid" / str(key)[len("+grid/"):] / f"{t}.yaml") for t in listed(key, [])]

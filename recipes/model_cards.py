@@ -21,7 +21,6 @@ from pathlib import Path
 from omegaconf import OmegaConf
 
 
-# the recipes' own modules (run_folder, train_config, utils) sit beside this file
 from torchrl_teleop.trainers.config import (SCENARIO_DELAYS, DelaySection, TrainConfig, compose_config, flat_config, load_run_config,
                           scenario)
 

@@ -48,7 +48,7 @@ class DelayConfig:
     the downlink and 0..``action_jitter`` on the uplink, and the initial command
     (``"zeros"`` or ``"random"``)."""
 
-    # The one schema of a link: the recipe's ``delay`` section (train_config.DelaySection)
+    # The one schema of a link: the trainer's ``delay`` section (trainers.config.DelaySection)
     # and the Hydra ``delay_stack`` transform config (configs.DelayStackConfig) are built
     # from these fields (:func:`delay_fields`), so a new field reaches both.
     delay: int = 6  # round trip d = d_o + d_a, in control steps

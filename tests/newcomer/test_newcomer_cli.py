@@ -62,6 +62,22 @@ def test_every_flag_has_help(name, monkeypatch):
 
 
 def test_evaluate_and_render_rollout_agree_on_name(monkeypatch):
+    import torch
+
+    from torchrl_teleop import pretrained
+    from torchrl_teleop.policies import load_policy
+
     for name in ("evaluate", "render_rollout"):
         flags = {f for f, _ in _actions(parser_of(name, monkeypatch))}
         assert any("--name" in f.split("/") for f in flags), name
+    monkeypatch.undo()
+    # ... and the same name means the same shipped file in both
+    evaluate, render = load_recipe("evaluate", alias="_cli_eval_name"), load_recipe("render_rollout", alias="_cli_render_name")
+    for shipped in pretrained.list_policies():
+        path = Path(evaluate.resolve_policy(None, shipped))
+        assert path == pretrained.results_dir() / f"{shipped}_policy.pt" and path.is_file()
+        env, actor, caption, _ = render.build(render.parse_args(["--name", shipped, "--out", "x.gif"]))
+        env.close()
+        ref, meta = load_policy(path)
+        assert caption.startswith(meta["algorithm"]), (shipped, caption)
+        assert all(torch.equal(a, b) for a, b in zip(actor.state_dict().values(), ref.state_dict().values())), shipped

@@ -64,13 +64,24 @@ def test_obstacle_flags(recipe, flags, obstacles):
     assert env.base_env.cfg.obstacles == resolve_obstacles(obstacles)
 
 
+def _gif_frames(path):
+    import imageio.v3 as iio
+    import numpy as np
+
+    frames = iio.imread(path, index=None)
+    assert frames.ndim == 4 and frames.shape[1:] == (48, 48, 3), frames.shape  # --size 48, RGB
+    assert len(frames) >= 2 and any(np.any(f != frames[0]) for f in frames[1:]), "the robot never moved"
+    return frames
+
+
 def test_the_existing_flags_still_work(recipe, tmp_path):
     out = tmp_path / "scripted.gif"
     recipe.main(["--scripted", "--obstacles", "1", "--out", str(out), *FAST])
-    assert out.exists()
+    scripted = _gif_frames(out)
     out = tmp_path / "policy.gif"
     recipe.main(["--policy", str(ROOT / "results" / "sac_d6_policy.pt"), "--seed", "3", "--out", str(out), *FAST])
-    assert out.exists()
+    policy = _gif_frames(out)
+    assert len(policy) != len(scripted) or (policy != scripted).any()  # another controller, another film
 
 
 @pytest.mark.parametrize("flags, message", [

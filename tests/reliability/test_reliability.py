@@ -189,7 +189,17 @@ def test_resume_rebuilds_the_logs_from_the_kept_rows(resumed_run):
 
 
 def test_the_csv_backend_writes_one_metrics_tree(finished_run):
-    assert (finished_run / "metrics.csv").exists() and (finished_run / "train_metrics.csv").exists()
+    import csv
+    import json
+
+    with open(finished_run / "metrics.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [int(r["frames"]) for r in rows] == [100, 200]  # eval.every=100, to collector.total_frames=200
+    assert all(0.0 <= float(r["eval_success"]) <= 1.0 and float(r["eval_steps"]) > 0 for r in rows)
+    assert float(rows[-1]["updates"]) > 0 and rows[-1]["loss_qvalue"] not in ("", "nan")
+    assert _frames(finished_run / "train_metrics.csv") == list(range(50, 201, 50))  # logger.train_every=50
+    final = json.loads((finished_run / "eval.json").read_text())
+    assert final["frames"] == 200 and final["updates"] == int(float(rows[-1]["updates"]))
     assert not (finished_run / "logs").exists()  # no second copy of the same scalars
 
 
