@@ -17,9 +17,12 @@ import importlib as _importlib
 
 import gymnasium as _gym
 
-#: The Gymnasium id, and the horizon the env truncates at (FreeFloatingEnv's default).
+from ._config import SimConfig as _SimConfig
+
+#: The Gymnasium id, and the horizon the env truncates at (FreeFloatingEnv's default,
+#: :class:`SimConfig`'s ``max_episode_steps``).
 GYM_ID = "FreeFloating-v0"
-GYM_MAX_EPISODE_STEPS = 250
+GYM_MAX_EPISODE_STEPS = _SimConfig.max_episode_steps
 
 if GYM_ID not in _gym.registry:
     _gym.register(
@@ -33,11 +36,11 @@ if GYM_ID not in _gym.registry:
 
 # name -> submodule that defines it; loaded on first access (PEP 562).
 _LAZY = {
-    "MODES": "._sim",
+    "MODES": "._config",
     "OBS_DIM": "._sim",
     "FreeFloatingSim": "._sim",
-    "RewardWeights": "._sim",
-    "SimConfig": "._sim",
+    "RewardWeights": "._config",
+    "SimConfig": "._config",
     "model_dir": "._sim",
     "rotmat_to_rpy": "._sim",
     "ActuatorGain": ".faults",

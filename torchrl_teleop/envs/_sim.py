@@ -8,16 +8,15 @@ definition of the state, the reward and the reset distribution.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import mujoco
 import numpy as np
 
-from torchrl_teleop._checks import check_choice, check_positive
 from torchrl_teleop._data import data_dir
 
-MODES = ("free-floating", "fixed-base")
+from ._config import MODES, RewardWeights, SimConfig  # noqa: F401 (the simulator's config, re-exported)
+
 MODEL_FILES = {"free-floating": "free_floating.xml", "fixed-base": "fixed_base.xml"}
 N_JOINTS = 3
 #: Length of the state vector per mode: Eq. 6 (2n + 31) and Eq. 5 (2n + 19) with n = 3.
@@ -43,77 +42,6 @@ def rotmat_to_rpy(mat: np.ndarray) -> np.ndarray:
     pitch = np.arcsin(np.clip(-m[..., 2, 0], -1.0, 1.0))
     yaw = np.arctan2(m[..., 1, 0], m[..., 0, 0])
     return np.stack([roll, pitch, yaw], axis=-1)
-
-
-@dataclass
-class RewardWeights:
-    """Weights of Eq. 7-10; the defaults are the paper's."""
-
-    w1: float = -1.0
-    w2: float = -0.1
-    w3: float = -0.1
-    w4: float = -0.1
-    C: float = 100.0
-    C_obs: float = -1.0
-    # Not the paper's: a constant reward paid at every step (negative: a cost of time, so
-    # that a sooner capture pays more than the discount alone makes it). 0: Eq. 7-10.
-    w_time: float = 0.0
-
-
-@dataclass
-class SimConfig:
-    mode: str = "free-floating"
-    num_envs: int = 1
-    frame_skip: int = 10
-    timestep: float = 0.004
-    integrator: str = "RK4"
-    max_episode_steps: int = 250
-    success_threshold: float = 0.05
-    target_center: tuple = (-0.25, -0.75, 1.0)
-    target_half_range: tuple = (0.15, 0.15, 0.0)
-    q_noise: float = math.pi / 6
-    qvel_noise: float = 0.005
-    obstacles: tuple = ()  # ((dx, dy, dz, radius), ...): solid spheres placed relative to the target
-    # Smallest gap (m) between the robot and any obstacle at reset: an initial state
-    # (joint angles, velocities, target) whose spheres would touch the robot is redrawn.
-    # None: no check.
-    obstacle_clearance: float | None = 0.02
-    # End the episode (terminated, no success) at the first contact with an obstacle.
-    terminate_on_collision: bool = False
-    physics_threads: int = 1  # threads stepping the robots (mj_step releases the GIL)
-    reward: RewardWeights = field(default_factory=RewardWeights)
-
-    def validate(self):
-        check_choice("mode", self.mode, MODES)
-        check_choice("integrator", self.integrator, ("RK4", "Euler", "implicit", "implicitfast"))
-        if not (isinstance(self.num_envs, int) and self.num_envs >= 1):
-            raise ValueError(f"num_envs={self.num_envs!r} must be an integer >= 1")
-        if not (isinstance(self.physics_threads, int) and self.physics_threads >= 1):
-            raise ValueError(f"physics_threads={self.physics_threads!r} must be an integer >= 1")
-        if not (isinstance(self.frame_skip, int) and self.frame_skip >= 1):
-            raise ValueError(f"frame_skip={self.frame_skip!r} must be an integer >= 1")
-        if not (isinstance(self.max_episode_steps, int) and self.max_episode_steps >= 1):
-            raise ValueError(f"max_episode_steps={self.max_episode_steps!r} must be an integer >= 1")
-        for name, val in vars(self.reward).items():
-            if isinstance(val, bool) or not (isinstance(val, (int, float)) and math.isfinite(val)):
-                raise ValueError(f"{name}={val!r} must be a finite number")
-        check_positive("timestep", self.timestep)
-        check_positive("success_threshold", self.success_threshold)
-        check_positive("q_noise", self.q_noise, strict=False)
-        check_positive("qvel_noise", self.qvel_noise, strict=False)
-        for name in ("target_center", "target_half_range"):
-            v = getattr(self, name)
-            if len(v) != 3:
-                raise ValueError(f"{name}={v!r} must have 3 values (x, y, z)")
-        if any(h < 0 for h in self.target_half_range):
-            raise ValueError(f"target_half_range={self.target_half_range!r} must be non-negative")
-        for o in self.obstacles:
-            if len(o) != 4 or o[3] <= 0:
-                raise ValueError(f"obstacles entry {o!r} must be (dx, dy, dz, radius) with radius > 0")
-        if self.obstacle_clearance is not None:
-            c = self.obstacle_clearance
-            if isinstance(c, bool) or not (isinstance(c, (int, float)) and math.isfinite(c) and c >= 0):
-                raise ValueError(f"obstacle_clearance={c!r} must be None or a finite number >= 0")
 
 
 def _build_model(cfg: SimConfig) -> mujoco.MjModel:

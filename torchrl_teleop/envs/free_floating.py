@@ -26,6 +26,9 @@ from ._sim import N_JOINTS, OBS_DIM, FreeFloatingSim, RewardWeights, SimConfig
 #: front end reads.)
 from ._obstacles import DEFAULT_OBSTACLES, OBSTACLE_LAYOUTS  # noqa: E402
 
+#: The settings' defaults (the keyword arguments' defaults below read them).
+_DEFAULT = SimConfig()
+
 _INFO_KEYS = ("distance", "r_task", "r_constraint", "r_terminal")
 _FLAG_KEYS = ("success", "collision")
 
@@ -95,31 +98,32 @@ class FreeFloatingEnv(EnvBase):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 25}
 
+    # Every default but the TorchRL ones (num_envs, obstacles, seed, device) is SimConfig's.
     def __init__(
         self,
-        mode: str = "free-floating",
+        mode: str = _DEFAULT.mode,
         num_envs: int | None = None,
         *,
-        w1: float = -1.0,
-        w2: float = -0.1,
-        w3: float = -0.1,
-        w4: float = -0.1,
-        C: float = 100.0,
-        C_obs: float = -1.0,
-        w_time: float = 0.0,
-        success_threshold: float = 0.05,
-        max_episode_steps: int = 250,
-        frame_skip: int = 10,
-        timestep: float = 0.004,
-        integrator: str = "RK4",
-        target_center=(-0.25, -0.75, 1.0),
-        target_half_range=(0.15, 0.15, 0.0),
-        q_noise: float = math.pi / 6,
-        qvel_noise: float = 0.005,
+        w1: float = _DEFAULT.reward.w1,
+        w2: float = _DEFAULT.reward.w2,
+        w3: float = _DEFAULT.reward.w3,
+        w4: float = _DEFAULT.reward.w4,
+        C: float = _DEFAULT.reward.C,
+        C_obs: float = _DEFAULT.reward.C_obs,
+        w_time: float = _DEFAULT.reward.w_time,
+        success_threshold: float = _DEFAULT.success_threshold,
+        max_episode_steps: int = _DEFAULT.max_episode_steps,
+        frame_skip: int = _DEFAULT.frame_skip,
+        timestep: float = _DEFAULT.timestep,
+        integrator: str = _DEFAULT.integrator,
+        target_center=_DEFAULT.target_center,
+        target_half_range=_DEFAULT.target_half_range,
+        q_noise: float = _DEFAULT.q_noise,
+        qvel_noise: float = _DEFAULT.qvel_noise,
         obstacles=False,
-        obstacle_clearance: float | None = 0.02,
-        terminate_on_collision: bool = False,
-        physics_threads: int = 1,
+        obstacle_clearance: float | None = _DEFAULT.obstacle_clearance,
+        terminate_on_collision: bool = _DEFAULT.terminate_on_collision,
+        physics_threads: int = _DEFAULT.physics_threads,
         seed: int | None = None,
         device="cpu",
     ):

@@ -73,6 +73,9 @@ from torchrl_teleop.envs import MODES, OBS_DIM, FreeFloatingSim, SimConfig
 from torchrl_teleop.envs.scripted import scripted_action
 from torchrl_teleop.transforms.augment_state import augmented_width
 
+#: FreeFloating's settings (the robot model's and the capture distance's defaults read them).
+_DEFAULT = SimConfig()
+
 __all__ = [
     "DelayedJacobianController",
     "JacobianLaw",
@@ -124,8 +127,9 @@ class RobotModel:
         True
     """
 
-    def __init__(self, mode: str = "free-floating", base_mass: float = 60.0, *, scale_inertia: bool = True,
-                 frame_skip: int = 10, timestep: float = 0.004, integrator: str = "RK4"):
+    def __init__(self, mode: str = _DEFAULT.mode, base_mass: float = 60.0, *, scale_inertia: bool = True,
+                 frame_skip: int = _DEFAULT.frame_skip, timestep: float = _DEFAULT.timestep,
+                 integrator: str = _DEFAULT.integrator):
         if mode not in MODES:
             raise ValueError(f"mode={mode!r} is not supported; allowed values: {list(MODES)}")
         base_mass = check_positive("base_mass", base_mass)
@@ -522,7 +526,7 @@ class PredictiveMPC(PredictiveController):
     """
 
     def __init__(self, delay, in_key="augmented", *, out_key="action", model: RobotModel | None = None, law=None,
-                 horizon: int = 5, gain_scales=(0.5, 1.0, 2.0), success_threshold: float = 0.05):
+                 horizon: int = 5, gain_scales=(0.5, 1.0, 2.0), success_threshold: float = _DEFAULT.success_threshold):
         super().__init__(delay, in_key, out_key=out_key, model=model, law=law)
         if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1:
             raise ValueError(f"horizon={horizon!r} must be an integer >= 1 (control steps)")

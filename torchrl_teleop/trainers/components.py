@@ -41,7 +41,6 @@ Example:
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -77,39 +76,49 @@ __all__ = [
 
 
 # ================================================================ env
-@dataclass
-class FreeFloatingEnvConfig(EnvConfig):
-    """:class:`~torchrl_teleop.envs.FreeFloatingEnv`: every constructor argument, the
-    paper's values by default (``obstacles``: False, True, a layout name or spheres)."""
+#: The Hydra types of the FreeFloatingEnv arguments that have no annotation (sequences are
+#: lists in a Hydra config); the others keep the constructor's annotation.
+_FREE_FLOATING_TYPES = {"target_center": list[float], "target_half_range": list[float], "obstacles": Any, "device": str}
 
-    mode: str = "free-floating"
-    num_envs: int | None = None
-    w1: float = -1.0
-    w2: float = -0.1
-    w3: float = -0.1
-    w4: float = -0.1
-    C: float = 100.0
-    C_obs: float = -1.0
-    w_time: float = 0.0
-    success_threshold: float = 0.05
-    max_episode_steps: int = 250
-    frame_skip: int = 10
-    timestep: float = 0.004
-    integrator: str = "RK4"
-    target_center: list[float] = field(default_factory=lambda: [-0.25, -0.75, 1.0])
-    target_half_range: list[float] = field(default_factory=lambda: [0.15, 0.15, 0.0])
-    q_noise: float = math.pi / 6
-    qvel_noise: float = 0.005
-    obstacles: Any = False
-    obstacle_clearance: float | None = 0.02
-    terminate_on_collision: bool = False
-    physics_threads: int = 1
-    seed: int | None = None
-    device: str = "cpu"
-    _target_: str = "torchrl_teleop.trainers.components._make_free_floating_env"
 
-    def __post_init__(self) -> None:
-        super().__post_init__()
+def _hydra_default(value):
+    """A dataclass field of ``value``: a list factory for a sequence (Hydra's lists are
+    mutable, and a dataclass takes no mutable default), the value itself otherwise."""
+    if isinstance(value, (tuple, list)):
+        return field(default_factory=lambda v=tuple(value): list(v))
+    return field(default=value)
+
+
+def _free_floating_env_config():
+    """FreeFloatingEnvConfig, built from :class:`~torchrl_teleop.envs.FreeFloatingEnv`'s
+    keyword arguments (names, order, annotations and defaults, the latter read from
+    :class:`~torchrl_teleop.envs.SimConfig`), so that a new argument or a changed default
+    reaches the config."""
+    import inspect
+    import typing
+
+    from torchrl_teleop.envs import FreeFloatingEnv
+
+    hints = typing.get_type_hints(FreeFloatingEnv.__init__)
+    params = [p for p in inspect.signature(FreeFloatingEnv.__init__).parameters.values() if p.name != "self"]
+    fields = [(p.name, _FREE_FLOATING_TYPES.get(p.name, hints.get(p.name, Any)), _hydra_default(p.default))
+              for p in params]
+    fields.append(("_target_", str, field(default="torchrl_teleop.trainers.components._make_free_floating_env")))
+    cls = dataclasses.make_dataclass("FreeFloatingEnvConfig", fields, bases=(EnvConfig,))
+    cls.__module__ = __name__
+    cls.__doc__ = """:class:`~torchrl_teleop.envs.FreeFloatingEnv`: every constructor argument, the
+    paper's values by default (``obstacles``: False, True, a layout name or spheres); the
+    fields are built from the constructor's arguments (:func:`_free_floating_env_config`).
+
+    Example:
+        >>> cfg = FreeFloatingEnvConfig(num_envs=2)
+        >>> cfg.max_episode_steps, cfg.target_center
+        (250, [-0.25, -0.75, 1.0])
+    """
+    return cls
+
+
+FreeFloatingEnvConfig = _free_floating_env_config()
 
 
 def _make_free_floating_env(**kwargs):
