@@ -32,6 +32,7 @@ from torchrl_teleop.algorithms import (  # noqa: F401 (re-exported)
     check_algorithm,
 )
 from torchrl_teleop.envs import FreeFloatingEnv
+from torchrl_teleop.modules.controllers import PREDICTIVE_GAINS
 from torchrl_teleop.transforms.augment_state import AGE_SCALES, window_layout
 
 INITIAL_COMMANDS = ("zeros", "random")
@@ -125,9 +126,9 @@ def delay_fields() -> list[tuple[str, object, object]]:
 FORECAST_MODEL_KWARGS = ("mode", "frame_skip", "timestep", "integrator")
 
 #: The reaching law of residual predictive BSAC's base command: the predictive controller's
-#: tuned gains (``results/classical/tuning.json``, "predictive"), the classical contender of
-#: the long-delay tables.
-RESIDUAL_BASE_GAINS = {"gain": 3.0, "vmax": 0.5, "kd": 6.0}
+#: tuned gains (:data:`torchrl_teleop.modules.controllers.PREDICTIVE_GAINS`), the classical
+#: contender of the long-delay tables.
+RESIDUAL_BASE_GAINS = PREDICTIVE_GAINS
 
 
 def delay_transforms(algorithm: str, delay: DelayConfig, env_kwargs: dict | None = None) -> list:

@@ -80,6 +80,7 @@ __all__ = [
     "DelayedJacobianController",
     "JacobianLaw",
     "NominalForecast",
+    "PREDICTIVE_GAINS",
     "PredictiveController",
     "PredictiveMPC",
     "RobotModel",
@@ -239,6 +240,15 @@ class JacobianLaw:
         return f"JacobianLaw(gain={self.gain:g}, vmax={self.vmax:g}, kd={self.kd:g})"
 
 
+#: The predictive controller's reaching law as tuned on the training seeds 0-4
+#: (``recipes/evaluate_classical.py tune``; ``results/classical/tuning.json`` holds the
+#: choice under ``gains.predictive``): the gains of the classical contender of the
+#: long-delay tables and the base law of residual predictive BSAC
+#: (:data:`torchrl_teleop.env_factory.RESIDUAL_BASE_GAINS`). ``JacobianLaw(**PREDICTIVE_GAINS)``
+#: builds it (see :class:`PredictiveController`'s example).
+PREDICTIVE_GAINS = {"gain": 3.0, "vmax": 0.5, "kd": 6.0}
+
+
 # ================================================================ the augmented state
 def decode_augmented(x: np.ndarray, obs_dim: int, history: int, age_cap: int, n_act: int = 3):
     """Splits augmented states ``x`` (N, n_x) into the held observations (N, obs_dim),
@@ -386,6 +396,9 @@ class PredictiveController(_ModelController):
         >>> td = env.rollout(8, PredictiveController(delay))
         >>> bool(td["action"].abs().max() <= 0.5)
         True
+        >>> from torchrl_teleop.modules.controllers import PREDICTIVE_GAINS, JacobianLaw
+        >>> PredictiveController(delay, law=JacobianLaw(**PREDICTIVE_GAINS)).law  # the tuned gains
+        JacobianLaw(gain=3, vmax=0.5, kd=6)
     """
 
     def __init__(self, delay, in_key="augmented", *, out_key="action", model: RobotModel | None = None, law=None):
