@@ -8,11 +8,13 @@
 Every script that takes a scenario name (the recipe's run folders, the evaluators,
 the live link) reads it here.
 
-    >>> from torchrl_teleop.scenarios import scenario, scenario_name
+    >>> from torchrl_teleop.scenarios import HELD_OUT_SEED, scenario, scenario_name
     >>> scenario("r-32")
     DelayConfig(delay=32, obs_delay=16, obs_jitter=16, action_jitter=0, initial='zeros', history=None, age_scale='link')
     >>> scenario_name(scenario("c-64"))
     'c-64'
+    >>> HELD_OUT_SEED  # the final evaluation's episodes
+    31337
     >>> scenario("x-3")
     Traceback (most recent call last):
     ...
@@ -23,7 +25,7 @@ from __future__ import annotations
 
 import re
 
-__all__ = ["parse_scenario", "scenario", "scenario_name", "link_name"]
+__all__ = ["HELD_OUT_SEED", "parse_scenario", "scenario", "scenario_name", "link_name"]
 
 _NAME = re.compile(r"^([cr])-(\d+)$")
 
@@ -65,3 +67,7 @@ def link_name(total: int, obs: int | None = None, obs_jitter: int = 0, action_ji
 def scenario_name(delay) -> str:
     """The name of a :class:`~torchrl_teleop.env_factory.DelayConfig`'s link (:func:`link_name`)."""
     return link_name(delay.delay, delay.obs_delay, delay.obs_jitter, delay.action_jitter, delay.initial)
+
+
+#: The held-out evaluation seed, never used in training or in choosing a policy.
+HELD_OUT_SEED = 31337

@@ -28,6 +28,8 @@ from typing import Any, Dict, Optional
 
 from omegaconf import MISSING, DictConfig, OmegaConf
 
+from torchrl_teleop.scenarios import HELD_OUT_SEED
+
 #: Where the recipe's ``config.yaml`` and its config groups (``grid/``, ``preset/``) live:
 #: ``recipes/`` of the checkout this package is imported from.
 RECIPE_DIR = Path(__file__).resolve().parents[2] / "recipes"
@@ -118,7 +120,7 @@ class EvalSection:
     every: int = 10_000  # frames between periodic evaluations
     episodes: int = 20  # episodes of a periodic evaluation (seed 10000 + frames)
     final_episodes: int = 100
-    final_seed: int = 31337  # held out: never used in training or in choosing a policy
+    final_seed: int = HELD_OUT_SEED  # held out: never used in training or in choosing a policy
 
 
 @dataclass
