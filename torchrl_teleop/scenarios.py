@@ -1,18 +1,21 @@
-"""The delay scenarios by name, the one parser of ``c-d`` / ``r-d``.
+"""The delay scenarios by name: the one parser of ``c-d`` / ``r-d`` and the one namer
+of every link.
 
 - ``c-d``: a constant round trip of ``d`` control steps, ``d_o = d // 2`` on the
   downlink and ``d_a = d - d_o`` on the uplink (the paper's even split);
 - ``r-d``: the same, plus a downlink jitter uniform in ``0..d/2`` steps
-  (``d`` even, >= 2): ``d_o = d/2 + U{0..d/2}``.
+  (``d`` even, >= 2): ``d_o = d/2 + U{0..d/2}``;
+- any other link is named by its fields (``d6-o2-jo1-ja0``, see :func:`link_name`).
 
 Every script that takes a scenario name (the recipe's run folders, the evaluators,
-the live link) reads it here.
+the live link) reads it here, and every name of a link (a run folder's) is written here.
 
+    >>> from torchrl_teleop.env_factory import DelayConfig
     >>> from torchrl_teleop.scenarios import HELD_OUT_SEED, scenario, scenario_name
     >>> scenario("r-32")
     DelayConfig(delay=32, obs_delay=16, obs_jitter=16, action_jitter=0, initial='zeros', history=None, age_scale='link')
-    >>> scenario_name(scenario("c-64"))
-    'c-64'
+    >>> scenario_name(scenario("c-64")), scenario_name(DelayConfig(6, obs_delay=2, obs_jitter=1, history=12))
+    ('c-64', 'd6-o2-jo1-ja0-K12')
     >>> HELD_OUT_SEED  # the final evaluation's episodes
     31337
     >>> scenario("x-3")
@@ -51,22 +54,33 @@ def scenario(name: str, arg: str = "scenario"):
 
 
 def link_name(total: int, obs: int | None = None, obs_jitter: int = 0, action_jitter: int = 0,
-              initial: str = "zeros") -> str:
+              initial: str = "zeros", *, history: int | None = None, age_scale: str = "link") -> str:
     """``c-d`` / ``r-d`` when the link is one of the named scenarios, else a name that
-    spells it out (``d6-o2-jo1-ja0``, ``-random`` for random initial commands)."""
+    spells it out (``d6-o2-jo1-ja0``, ``-random`` for random initial commands); an
+    augmented state's own settings follow: ``-K<history>`` for a set history and
+    ``-ageK`` for ``age_scale="history"``.
+
+    Examples:
+        >>> link_name(6), link_name(32, obs_jitter=16), link_name(9, 5), link_name(6, initial="random")
+        ('c-6', 'r-32', 'd9-o5-jo0-ja0', 'd6-o3-jo0-ja0-random')
+        >>> link_name(6, history=12, age_scale="history")
+        'c-6-K12-ageK'
+    """
     obs = total // 2 if obs is None else obs
+    tail = ("" if history is None else f"-K{history}") + ("" if age_scale == "link" else "-ageK")
     if obs == total // 2 and action_jitter == 0 and initial == "zeros":
         if obs_jitter == 0:
-            return f"c-{total}"
+            return f"c-{total}{tail}"
         if obs_jitter == total // 2:
-            return f"r-{total}"
+            return f"r-{total}{tail}"
     init = "" if initial == "zeros" else f"-{initial}"
-    return f"d{total}-o{obs}-jo{obs_jitter}-ja{action_jitter}{init}"
+    return f"d{total}-o{obs}-jo{obs_jitter}-ja{action_jitter}{init}{tail}"
 
 
 def scenario_name(delay) -> str:
     """The name of a :class:`~torchrl_teleop.env_factory.DelayConfig`'s link (:func:`link_name`)."""
-    return link_name(delay.delay, delay.obs_delay, delay.obs_jitter, delay.action_jitter, delay.initial)
+    return link_name(delay.delay, delay.obs_delay, delay.obs_jitter, delay.action_jitter, delay.initial,
+                     history=delay.history, age_scale=delay.age_scale)
 
 
 #: The held-out evaluation seed, never used in training or in choosing a policy.

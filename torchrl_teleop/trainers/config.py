@@ -28,7 +28,8 @@ from typing import Any, Dict, Optional
 
 from omegaconf import MISSING, DictConfig, OmegaConf
 
-from torchrl_teleop.scenarios import HELD_OUT_SEED
+from torchrl_teleop.scenarios import HELD_OUT_SEED, link_name
+from torchrl_teleop.scenarios import scenario as _link_of
 
 #: Where the recipe's ``config.yaml`` and its config groups (``grid/``, ``preset/``) live:
 #: ``recipes/`` of the checkout this package is imported from.
@@ -158,15 +159,31 @@ class TrainConfig:
     logger: LoggerSection = field(default_factory=LoggerSection)
 
 
+def delay_section(link) -> DelaySection:
+    """The recipe's ``delay`` section of a :class:`~torchrl_teleop.env_factory.DelayConfig`
+    (the inverse of :func:`delay_config`): its fields under the recipe's names
+    (:data:`RECIPE_DELAY_NAMES`), the even split ``d_o = d // 2`` left as ``obs=None``.
+
+    Example:
+        >>> from torchrl_teleop.env_factory import DelayConfig
+        >>> delay_section(DelayConfig(6, obs_jitter=3))
+        DelaySection(total=6, obs=None, obs_jitter=3, action_jitter=0, initial='zeros', history=None, age_scale='link')
+        >>> delay_section(DelayConfig(9, obs_delay=5)).obs
+        5
+    """
+    from torchrl_teleop.env_factory import delay_fields
+
+    values = {name: getattr(link, name) for name, _, _ in delay_fields()}
+    if values["obs_delay"] == values["delay"] // 2:
+        values["obs_delay"] = None
+    return DelaySection(**{RECIPE_DELAY_NAMES.get(name, name): v for name, v in values.items()})
+
+
 def scenario(kind: str, d: int) -> DelaySection:
     """The paper's scenario ``c-d`` (constant, d_o = d_a = d/2) or ``r-d`` (random:
-    d_a = d/2, d_o = d/2 + U{0..d/2}, so r-2 has the xi = 1 of Fig. 3)."""
-    from torchrl_teleop.scenarios import scenario as delay_of
-
-    if kind not in ("c", "r"):
-        raise ValueError(f"scenario kind {kind!r} is not supported; allowed values: ['c', 'r']")
-    link = delay_of(f"{kind}-{d}")
-    return DelaySection(total=link.delay, obs_jitter=link.obs_jitter)
+    d_a = d/2, d_o = d/2 + U{0..d/2}, so r-2 has the xi = 1 of Fig. 3), as the recipe's
+    ``delay`` section: :func:`torchrl_teleop.scenarios.scenario`'s link (:func:`delay_section`)."""
+    return delay_section(_link_of(f"{kind}-{d}"))
 
 
 def register_configs() -> None:
@@ -428,14 +445,13 @@ def delay_config(cfg: DictConfig):
 
 def scenario_name(cfg: DictConfig) -> str:
     """``c-d`` / ``r-d`` for the paper's scenarios, ``none`` for delay-free SAC, else a
-    name that spells the link out (``d6-o2-jo1-ja0``)."""
+    name that spells the link out (``d6-o2-jo1-ja0``): :func:`torchrl_teleop.scenarios.link_name`
+    of ``cfg.delay``."""
     if cfg.algorithm == "sac":
         return "none"
-    from torchrl_teleop.scenarios import link_name
-
     d = cfg.delay
-    tail = ("" if d.history is None else f"-K{d.history}") + ("" if d.age_scale == "link" else "-ageK")
-    return link_name(d.total, d.obs, d.obs_jitter, d.action_jitter, d.initial) + tail
+    return link_name(d.total, d.obs, d.obs_jitter, d.action_jitter, d.initial, history=d.history,
+                     age_scale=d.age_scale)
 
 
 def fault_label(randomize_faults: bool, randomize_friction: bool = False) -> str:

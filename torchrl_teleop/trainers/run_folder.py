@@ -269,8 +269,8 @@ def apply_overrides(stored: DictConfig, overrides) -> DictConfig:
     parsed by Hydra's own override grammar (the values typed as on the command line)."""
     from hydra.core.override_parser.overrides_parser import OverridesParser
 
-    from torchrl_teleop.scenarios import parse_scenario
-    from torchrl_teleop.trainers.config import scenario
+    from torchrl_teleop.scenarios import scenario
+    from torchrl_teleop.trainers.config import delay_section
 
     new = OmegaConf.merge(stored, {})
     for o in OverridesParser.create().parse_overrides(list(overrides)):
@@ -278,7 +278,7 @@ def apply_overrides(stored: DictConfig, overrides) -> DictConfig:
         if key.startswith("hydra") or key == "run.resume" or o.is_delete():
             continue
         if key == "delay":
-            new.delay = OmegaConf.structured(scenario(*parse_scenario(str(o.value()), arg="delay")))
+            new.delay = OmegaConf.structured(delay_section(scenario(str(o.value()), arg="delay")))
         else:
             OmegaConf.update(new, key, o.value(), merge=True)
     return new
