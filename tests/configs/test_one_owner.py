@@ -17,7 +17,11 @@ from omegaconf import OmegaConf
 import torchrl_teleop
 from torchrl_teleop import envs, scenarios
 from torchrl_teleop.envs import FreeFloatingEnv, RewardWeights, SimConfig
-from torchrl_teleop.modules.controllers import PREDICTIVE_GAINS, PredictiveMPC, RobotModel
+from torchrl_teleop.modules.controllers import (
+    PREDICTIVE_GAINS,
+    PredictiveMPC,
+    RobotModel,
+)
 
 PACKAGE = Path(torchrl_teleop.__file__).resolve().parent
 REPO = PACKAGE.parent
@@ -135,10 +139,10 @@ def _gain_dicts(path: Path):
     whose values are numbers."""
     out = []
     for node in ast.walk(ast.parse(path.read_text())):
-        if isinstance(node, ast.Dict) and all(isinstance(k, ast.Constant) for k in node.keys):
-            if {k.value for k in node.keys} == {"gain", "vmax", "kd"} and all(
-                    isinstance(v, (ast.Constant, ast.UnaryOp)) for v in node.values):
-                out.append((node.lineno, ast.literal_eval(node)))
+        if (isinstance(node, ast.Dict) and all(isinstance(k, ast.Constant) for k in node.keys)
+                and {k.value for k in node.keys} == {"gain", "vmax", "kd"}
+                and all(isinstance(v, (ast.Constant, ast.UnaryOp)) for v in node.values)):
+            out.append((node.lineno, ast.literal_eval(node)))
     return out
 
 
@@ -179,7 +183,11 @@ LINKS = [
 @pytest.mark.parametrize("fields", LINKS, ids=lambda f: "-".join(f"{k}{v}" for k, v in f.items()))
 def test_recipe_names_a_link_as_scenarios_does(fields):
     from torchrl_teleop.env_factory import DelayConfig
-    from torchrl_teleop.trainers.config import delay_config, delay_section, scenario_name
+    from torchrl_teleop.trainers.config import (
+        delay_config,
+        delay_section,
+        scenario_name,
+    )
 
     link = DelayConfig(**fields)
     cfg = OmegaConf.create({"algorithm": "bsac", "delay": OmegaConf.structured(delay_section(link))})
@@ -210,5 +218,6 @@ def test_links_are_named_and_parsed_in_scenarios_only():
 
 
 def test_recipe_names_stay_importable():
+    from torchrl_teleop.scenarios import link_name, parse_scenario  # noqa: F401
+    from torchrl_teleop.scenarios import scenario as link_of  # noqa: F401
     from torchrl_teleop.trainers.config import run_dir, scenario, scenario_name  # noqa: F401
-    from torchrl_teleop.scenarios import link_name, parse_scenario, scenario as link_of  # noqa: F401

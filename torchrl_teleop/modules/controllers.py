@@ -77,10 +77,10 @@ from torchrl_teleop.transforms.augment_state import augmented_width
 _DEFAULT = SimConfig()
 
 __all__ = [
+    "PREDICTIVE_GAINS",
     "DelayedJacobianController",
     "JacobianLaw",
     "NominalForecast",
-    "PREDICTIVE_GAINS",
     "PredictiveController",
     "PredictiveMPC",
     "RobotModel",
