@@ -73,7 +73,11 @@ from torchrl_teleop.envs import MODES, OBS_DIM, FreeFloatingSim, SimConfig
 from torchrl_teleop.envs.scripted import scripted_action
 from torchrl_teleop.transforms.augment_state import augmented_width
 
+#: FreeFloating's settings (the robot model's and the capture distance's defaults read them).
+_DEFAULT = SimConfig()
+
 __all__ = [
+    "PREDICTIVE_GAINS",
     "DelayedJacobianController",
     "JacobianLaw",
     "NominalForecast",
@@ -124,8 +128,9 @@ class RobotModel:
         True
     """
 
-    def __init__(self, mode: str = "free-floating", base_mass: float = 60.0, *, scale_inertia: bool = True,
-                 frame_skip: int = 10, timestep: float = 0.004, integrator: str = "RK4"):
+    def __init__(self, mode: str = _DEFAULT.mode, base_mass: float = 60.0, *, scale_inertia: bool = True,
+                 frame_skip: int = _DEFAULT.frame_skip, timestep: float = _DEFAULT.timestep,
+                 integrator: str = _DEFAULT.integrator):
         if mode not in MODES:
             raise ValueError(f"mode={mode!r} is not supported; allowed values: {list(MODES)}")
         base_mass = check_positive("base_mass", base_mass)
@@ -233,6 +238,15 @@ class JacobianLaw:
 
     def __repr__(self):
         return f"JacobianLaw(gain={self.gain:g}, vmax={self.vmax:g}, kd={self.kd:g})"
+
+
+#: The predictive controller's reaching law as tuned on the training seeds 0-4
+#: (``recipes/evaluate_classical.py tune``; ``results/classical/tuning.json`` holds the
+#: choice under ``gains.predictive``): the gains of the classical contender of the
+#: long-delay tables and the base law of residual predictive BSAC
+#: (:data:`torchrl_teleop.env_factory.RESIDUAL_BASE_GAINS`). ``JacobianLaw(**PREDICTIVE_GAINS)``
+#: builds it (see :class:`PredictiveController`'s example).
+PREDICTIVE_GAINS = {"gain": 3.0, "vmax": 0.5, "kd": 6.0}
 
 
 # ================================================================ the augmented state
@@ -382,6 +396,9 @@ class PredictiveController(_ModelController):
         >>> td = env.rollout(8, PredictiveController(delay))
         >>> bool(td["action"].abs().max() <= 0.5)
         True
+        >>> from torchrl_teleop.modules.controllers import PREDICTIVE_GAINS, JacobianLaw
+        >>> PredictiveController(delay, law=JacobianLaw(**PREDICTIVE_GAINS)).law  # the tuned gains
+        JacobianLaw(gain=3, vmax=0.5, kd=6)
     """
 
     def __init__(self, delay, in_key="augmented", *, out_key="action", model: RobotModel | None = None, law=None):
@@ -522,7 +539,7 @@ class PredictiveMPC(PredictiveController):
     """
 
     def __init__(self, delay, in_key="augmented", *, out_key="action", model: RobotModel | None = None, law=None,
-                 horizon: int = 5, gain_scales=(0.5, 1.0, 2.0), success_threshold: float = 0.05):
+                 horizon: int = 5, gain_scales=(0.5, 1.0, 2.0), success_threshold: float = _DEFAULT.success_threshold):
         super().__init__(delay, in_key, out_key=out_key, model=model, law=law)
         if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1:
             raise ValueError(f"horizon={horizon!r} must be an integer >= 1 (control steps)")
