@@ -49,11 +49,13 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
 
 # Importing torchrl's configs registers them; ours join their groups.
-from torchrl.trainers.algorithms.configs.common import ConfigBase, _normalize_hydra_key, _normalize_hydra_keys
+from torchrl.trainers.algorithms.configs.common import ConfigBase
 from torchrl.trainers.algorithms.configs.envs import EnvConfig
 from torchrl.trainers.algorithms.configs.modules import ModelConfig
 from torchrl.trainers.algorithms.configs.objectives import LossConfig
 from torchrl.trainers.algorithms.configs.transforms import TransformConfig
+
+from torchrl_teleop._compat import normalize_hydra_key, normalize_hydra_keys
 
 __all__ = [
     "ActionDelayConfig",
@@ -146,9 +148,9 @@ def _make_observation_delay(delay, jitter=0, loss_prob=0.0, in_keys=None, out_ke
                             belief_key="belief"):
     from torchrl_teleop.transforms import ObservationDelay
 
-    return ObservationDelay(delay, jitter, loss_prob=loss_prob, in_keys=_normalize_hydra_keys(in_keys),
-                            out_keys=_normalize_hydra_keys(out_keys), age_key=_normalize_hydra_key(age_key),
-                            belief_key=_normalize_hydra_key(belief_key))
+    return ObservationDelay(delay, jitter, loss_prob=loss_prob, in_keys=normalize_hydra_keys(in_keys),
+                            out_keys=normalize_hydra_keys(out_keys), age_key=normalize_hydra_key(age_key),
+                            belief_key=normalize_hydra_key(belief_key))
 
 
 @dataclass
@@ -170,7 +172,7 @@ class ActionDelayConfig(TransformConfig):
 def _make_action_delay(delay, jitter=0, initial="zeros", loss_prob=0.0, action_key=None):
     from torchrl_teleop.transforms import ActionDelay
 
-    return ActionDelay(delay, jitter, initial, loss_prob=loss_prob, action_key=_normalize_hydra_key(action_key))
+    return ActionDelay(delay, jitter, initial, loss_prob=loss_prob, action_key=normalize_hydra_key(action_key))
 
 
 @dataclass
@@ -192,8 +194,8 @@ class AugmentStateConfig(TransformConfig):
 def _make_augment_state(history=None, observation_keys=None, action_key=None, out_key="augmented", age_scale="link"):
     from torchrl_teleop.transforms import AugmentState
 
-    return AugmentState(history, age_scale=age_scale, observation_keys=_normalize_hydra_keys(observation_keys),
-                        action_key=_normalize_hydra_key(action_key), out_key=_normalize_hydra_key(out_key))
+    return AugmentState(history, age_scale=age_scale, observation_keys=normalize_hydra_keys(observation_keys),
+                        action_key=normalize_hydra_key(action_key), out_key=normalize_hydra_key(out_key))
 
 
 def _delay_stack_config():
@@ -327,7 +329,7 @@ class ObservationNoiseConfig(TransformConfig):
 def _make_observation_noise(std, in_keys=None):
     from torchrl_teleop.transforms import ObservationNoise
 
-    return ObservationNoise(std, in_keys=_normalize_hydra_keys(in_keys))
+    return ObservationNoise(std, in_keys=normalize_hydra_keys(in_keys))
 
 
 @dataclass
@@ -396,7 +398,7 @@ def _action_spec(action_dim=3, action_low=None, action_high=None):
 
 
 def _one_key(name, keys):
-    keys = _normalize_hydra_keys(keys)
+    keys = normalize_hydra_keys(keys)
     if keys is None or len(keys) != 1:
         raise ValueError(f"{name}={keys!r} must name exactly one key")
     return keys[0]

@@ -24,6 +24,7 @@ from functools import partial
 
 from torchrl.envs import Compose, TransformedEnv
 
+from torchrl_teleop._compat import dm_control_step_limit
 from torchrl_teleop.algorithms import (  # noqa: F401 (re-exported)
     ALGORITHMS,
     FORECAST_ALGORITHMS,
@@ -273,7 +274,7 @@ def env_max_steps(env_name: str = "freefloating", env_id: str | None = None, env
         return int(n)
     env = _single_env(env_name, env_id, env_kwargs, "cpu")
     try:
-        limit = env._env._step_limit
+        limit = dm_control_step_limit(env)
     finally:
         env.close()
     if not (limit < float("inf")):

@@ -8,8 +8,8 @@ import torch
 from tensordict import TensorDict, TensorDictBase, unravel_key
 from torchrl.data import Bounded, Categorical, Composite
 from torchrl.envs.transforms import Compose, Transform, TransformedEnv
-from torchrl.envs.transforms._base import FORWARD_NOT_IMPLEMENTED
-from torchrl.envs.transforms.utils import _get_reset
+
+from torchrl_teleop._compat import FORWARD_NOT_IMPLEMENTED, get_reset
 
 from ._channel import COUNTER_NAMES
 
@@ -78,7 +78,7 @@ class EnvStatefulTransform(Transform):
         raw = tensordict.get(self.reset_key, None) if tensordict is not None else None
         if raw is None:
             return None
-        reset = _get_reset(self.reset_key, tensordict)
+        reset = get_reset(self.reset_key, tensordict)
         if reset.shape != torch.Size(batch_size):
             if reset.numel() != math.prod(batch_size):
                 raise ValueError(

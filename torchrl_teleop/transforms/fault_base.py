@@ -15,9 +15,9 @@ import torch
 from tensordict import TensorDictBase, unravel_key
 from torchrl.data import Bounded, Categorical, Composite
 from torchrl.envs.transforms import Transform
-from torchrl.envs.transforms.utils import _get_reset
 
 from torchrl_teleop._checks import check_joints
+from torchrl_teleop._compat import get_reset
 
 __all__ = ["ClockMixin", "JointFailureBase", "reset_ids", "INT64_MAX"]
 
@@ -32,7 +32,7 @@ def reset_ids(transform: Transform, tensordict: TensorDictBase | None, batch_siz
     key = reset_keys[0]
     if tensordict.get(key, None) is None:
         return None
-    reset = _get_reset(key, tensordict).reshape(-1)
+    reset = get_reset(key, tensordict).reshape(-1)
     if bool(reset.all()):
         return None
     return reset.nonzero().squeeze(-1).tolist()
@@ -53,7 +53,7 @@ class ClockMixin:
         if tensordict is not None and old is not None:
             key = self.parent.reset_keys[0] if self.parent is not None else "_reset"
             if tensordict.get(key, None) is not None:
-                reset = _get_reset(key, tensordict).reshape(*B, 1)
+                reset = get_reset(key, tensordict).reshape(*B, 1)
         # Envs that are not reset keep their count (partial resets).
         clock = zeros if reset is None else torch.where(reset, zeros, old.reshape(*B, 1))
         tensordict_reset.set(self.clock_key, clock)
