@@ -16,7 +16,7 @@ from torchrl.trainers.algorithms.configs import ComposeConfig, TransformedEnvCon
 from torchrl_teleop import configs as C
 from torchrl_teleop import envs, pretrained, transforms
 from torchrl_teleop.envs import FreeFloatingEnv
-from torchrl_teleop.objectives import BSACLoss
+from torchrl_teleop.objectives import NO_KEY, BSACLoss
 
 # config -> the constructor it configures, and the fields that are the config's own
 PARITY = [
@@ -178,7 +178,8 @@ def test_required_arguments_and_bad_values():
         instantiate(OmegaConf.structured(C.BSACLossConfig(algorithm="td3")), actor_network=actor, qvalue_network=critic)
     loss = instantiate(OmegaConf.structured(C.BSACLossConfig(algorithm="sac")), actor_network=actor,
                        qvalue_network=critic)
-    assert loss.tensor_keys.actor_input == "observation" and loss.tensor_keys.valid is None
+    assert loss.tensor_keys.actor_input == "observation" and loss.tensor_keys.valid is NO_KEY
+    assert loss.tensor_keys.applied_action is NO_KEY and ("next", "applied_valid") not in loss.in_keys
 
 
 def test_actor_action_box():

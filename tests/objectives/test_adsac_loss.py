@@ -15,7 +15,7 @@ from torchrl.objectives import SoftUpdate
 from torchrl.objectives.utils import ValueEstimators
 
 from torchrl_teleop.modules import make_actor, make_critic
-from torchrl_teleop.objectives import ADSACLoss
+from torchrl_teleop.objectives import NO_KEY, ADSACLoss
 
 N_OBS, N_X, N_ACT, HIDDEN, BATCH = 5, 7, 2, (16, 16), 12
 INVALID, TERMINATED, TRUNCATED = (1, 5), (3,), (4,)
@@ -235,7 +235,7 @@ def test_all_valid_equals_unmasked():
     td = _make_td()
     td["next", "applied_valid"] = torch.ones(BATCH, 1, dtype=torch.bool)
     masked = loss(td, noise=noise)
-    loss.set_keys(valid=None)
+    loss.set_keys(valid=NO_KEY)
     del td["next", "applied_valid"]
     unmasked = loss(td, noise=noise)
     for k in LOSSES:

@@ -16,7 +16,7 @@ from torchrl.objectives import SoftUpdate
 from torchrl.objectives.utils import ValueEstimators
 
 from torchrl_teleop.modules import EnsembleQNet, ListEnsemble, make_actor, make_critic, mlp
-from torchrl_teleop.objectives import ALGORITHMS, BSACLoss, BSACUpdater, bsac_keys
+from torchrl_teleop.objectives import ALGORITHMS, NO_KEY, BSACLoss, BSACUpdater, bsac_keys
 
 N_OBS, N_X, N_ACT, HIDDEN, BATCH = 5, 7, 2, (16, 16), 12
 
@@ -180,10 +180,10 @@ def test_in_keys_list_every_key():
         ("next", "terminated"),
         ("next", "applied_valid"),
     }
-    loss.set_keys(valid=None, next_belief="state")  # relative to "next"
+    loss.set_keys(valid=NO_KEY, next_belief="state")  # relative to "next"
     assert ("next", "applied_valid") not in loss.in_keys
     assert ("next", "state") in loss.in_keys and ("next", "belief") not in loss.in_keys
-    loss.set_keys(applied_action=None)  # the policy's own action acts
+    loss.set_keys(applied_action=NO_KEY)  # the policy's own action acts
     assert "action" in loss.in_keys and ("next", "applied_action") not in loss.in_keys
 
 
@@ -381,7 +381,7 @@ def test_all_valid_equals_unmasked_and_all_invalid_is_zero():
     noise = _noise()
     td = _make_td(invalid=())
     masked = _losses(loss, td, noise)
-    loss.set_keys(valid=None)
+    loss.set_keys(valid=NO_KEY)
     unmasked = _losses(loss, td.exclude(("next", "applied_valid")), noise)
     for k in masked:
         torch.testing.assert_close(masked[k], unmasked[k])
@@ -504,7 +504,8 @@ def test_algorithms_differ_by_keys_only(algorithm):
     }[algorithm]
     assert loss.tensor_keys.belief == expected_critic
     if algorithm in ("mapping", "sac"):
-        assert loss.tensor_keys.valid is None and loss.tensor_keys.action == "action"
+        assert loss.tensor_keys.valid is NO_KEY and loss.tensor_keys.applied_action is NO_KEY
+        assert loss.tensor_keys.action == "action" and ("next", "applied_valid") not in loss.in_keys
 
 
 def test_generic_critic_and_actor_paths():
@@ -677,7 +678,7 @@ def test_sac_trainer_set_keys_keep_the_bsac_tuple():
     got = _losses(loss, td, noise)
     for k in expected:
         torch.testing.assert_close(got[k], expected[k], rtol=0, atol=0)
-    loss.set_keys(applied_action=None)  # now the policy's action acts (Mapping)
+    loss.set_keys(applied_action=NO_KEY)  # now the policy's action acts (Mapping)
     assert not torch.equal(_losses(loss, td, noise)["loss_qvalue"], expected["loss_qvalue"])
 
 

@@ -66,12 +66,13 @@ from torch import nn
 
 
 from torchrl_teleop._checks import check_positive
-from torchrl_teleop.objectives.bsac import BSACLoss
-from torchrl_teleop.objectives.keyed import KeyedLoss, check_actor, sample_generic, sample_tanh_gaussian, tanh_gaussian_parts
+from torchrl_teleop.objectives.bsac import sample_generic, sample_tanh_gaussian, tanh_gaussian_parts
+from torchrl_teleop.objectives.inner_sac import InnerSACLoss
+from torchrl_teleop.objectives.keyed import check_actor
 
 __all__ = ["ADSACLoss"]
 
-class ADSACLoss(KeyedLoss):
+class ADSACLoss(InnerSACLoss):
     """AD-SAC: a delay-free auxiliary SAC whose critics train the long-delay actor.
 
     Args:
@@ -156,33 +157,38 @@ class ADSACLoss(KeyedLoss):
                 state s_t (delay 0). Default ``"belief"``.
             next_aux_input: *next*, s_{t+1}. Default ``"belief"``.
             action: the env's action key. Default ``"action"``; the command
-                that acted only when ``applied_action`` is None.
+                that acted only when ``applied_action`` is switched off.
             applied_action: *next*, the command that acted, u_t. Default
-                ``"applied_action"``; ``None`` means ``action``.
+                ``"applied_action"``; ``NO_KEY`` switches it off (``action`` acted).
             reward: *next*. Default ``"reward"``.
             done: *next*. Default ``"done"`` (declared, not read: only
                 ``terminated`` stops bootstrapping).
             terminated: *next*. Default ``"terminated"``.
             valid: *next*, bool mask of rows to train on. Default
-                ``"applied_valid"``; ``None``: every row.
+                ``"applied_valid"``; ``NO_KEY``: every row.
             priority: where ``forward`` writes the per-row TD error. Default ``"td_error"``.
+
+        ``None`` restores a key's default (as in torchrl), :data:`~torchrl_teleop.objectives.NO_KEY`
+        switches ``applied_action`` or ``valid`` off (see
+        :class:`~torchrl_teleop.objectives.keyed.KeyedLoss`).
         """
 
         actor_input: NestedKey = ("next", "decision_augmented")
         aux_input: NestedKey = "belief"
         next_aux_input: NestedKey = "belief"
         action: NestedKey = "action"
-        applied_action: NestedKey | None = "applied_action"
+        applied_action: NestedKey = "applied_action"
         reward: NestedKey = "reward"
         done: NestedKey = "done"
         terminated: NestedKey = "terminated"
-        valid: NestedKey | None = "applied_valid"
+        valid: NestedKey = "applied_valid"
         priority: NestedKey = "td_error"
 
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
     NEXT_KEYS = ("next_aux_input", "applied_action", "reward", "done", "terminated", "valid")
-    READ_KEYS = ("actor_input", "aux_input", "next_aux_input", "acting", "reward", "terminated")
+    READ_KEYS = ("actor_input", "aux_input", "next_aux_input", "acting", "reward", "terminated", "done", "valid")
+    KEYS_HELP = "see docs/keys.md, docs/algorithms.md and set_keys()"
     out_keys = [
         "loss_actor", "loss_qvalue", "loss_aux_actor", "loss_alpha", "loss_aux_alpha",
         "alpha", "aux_alpha", "entropy", "aux_entropy",
@@ -203,7 +209,6 @@ class ADSACLoss(KeyedLoss):
         gamma: float = 0.99,
         loss_function: str = "l2",
     ) -> None:
-        self._in_keys = None
         super().__init__()
         self._actor_in_key = check_actor("actor_network", actor_network)
         check_actor("aux_actor_network", aux_actor_network)
@@ -211,24 +216,21 @@ class ADSACLoss(KeyedLoss):
             raise ValueError("actor_network and aux_actor_network must be two different networks")
         alpha_init = check_positive("alpha_init", alpha_init)
         aux_alpha_init = alpha_init if aux_alpha_init is None else check_positive("aux_alpha_init", aux_alpha_init)
-        if action_spec is None:
-            action_spec = getattr(actor_network, "spec", None)
-            if action_spec is None:
-                action_spec = getattr(aux_actor_network, "spec", None)
+        self.actor_network = actor_network
         # The auxiliary task: delay-free SAC with actor and critics on the true state.
-        inner = BSACLoss(
+        inner = self._setup_inner_sac(
+            "aux_sac",
             aux_actor_network,
             qvalue_network,
-            num_qvalue_nets=num_qvalue_nets,
+            spec_sources=(actor_network, aux_actor_network),
             action_spec=action_spec,
+            num_qvalue_nets=num_qvalue_nets,
             alpha_init=aux_alpha_init,
             fixed_alpha=fixed_alpha,
             target_entropy=target_entropy,
             gamma=gamma,
             loss_function=loss_function,
         )
-        self.actor_network = actor_network
-        self._setup_inner_sac("aux_sac", inner)
         self.fixed_alpha = fixed_alpha
         self.num_qvalue_nets = num_qvalue_nets
 

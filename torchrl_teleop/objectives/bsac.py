@@ -38,13 +38,14 @@ from torchrl.data import Composite, TensorSpec
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import TanhNormal
 from torchrl.modules.distributions.utils import rsample_and_log_prob
-from torchrl.objectives.common import LossModule
 from torchrl.objectives.utils import ValueEstimators
 from torchrl.objectives.value import TD0Estimator
 
 from torchrl_teleop._checks import check_positive
+from torchrl_teleop._compat import LOSS_CACHE_PREFIX, set_target_updater
 from torchrl_teleop.algorithms import BSAC_LOSS_ALGORITHMS
 from torchrl_teleop.modules import ResidualBox, as_ensemble
+from torchrl_teleop.objectives.keyed import NO_KEY, KeyedLoss
 
 __all__ = ["ALGORITHMS", "BSACLoss", "bsac_keys", "sample_generic", "sample_tanh_gaussian", "tanh_gaussian_parts"]
 
@@ -52,6 +53,7 @@ __all__ = ["ALGORITHMS", "BSACLoss", "bsac_keys", "sample_generic", "sample_tanh
 ALGORITHMS = BSAC_LOSS_ALGORITHMS
 
 _LOSS_FUNCTIONS = ("l2", "smooth_l1")
+_PARAM_LISTS = LOSS_CACHE_PREFIX + "_param_lists"  # the cache of critic_param_lists
 _LOG_2 = math.log(2.0)
 _HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
 
@@ -69,15 +71,16 @@ def bsac_keys(algorithm: str) -> dict:
       forecast (the env builds it).
     - ``"sacas"``: actor and critic both on the augmented state.
     - ``"mapping"`` and ``"sac"`` (delay-free): both on ``"observation"``, the
-      policy's own ``"action"`` (no applied command), every row valid.
+      policy's own ``"action"`` (``applied_action=NO_KEY``), every row valid
+      (``valid=NO_KEY``).
 
     Example:
         >>> bsac_keys("sacas")["belief"]
         ('next', 'decision_augmented')
         >>> bsac_keys("sacas")["next_belief"]  # relative to "next"
         'decision_next_augmented'
-        >>> bsac_keys("sac")["valid"] is None, bsac_keys("sac")["applied_action"] is None
-        (True, True)
+        >>> bsac_keys("sac")["valid"], bsac_keys("sac")["applied_action"]  # switched off
+        (NO_KEY, NO_KEY)
     """
     if algorithm in ("bsac", "pbsac", "rbsac"):
         return {f.name: f.default for f in fields(BSACLoss._AcceptedKeys)}
@@ -92,36 +95,11 @@ def bsac_keys(algorithm: str) -> dict:
             next_actor_input="observation",
             belief="observation",
             next_belief="observation",
-            applied_action=None,
-            valid=None,
+            applied_action=NO_KEY,
+            valid=NO_KEY,
         )
         return keys
     raise ValueError(f"algorithm must be one of {ALGORITHMS}, got {algorithm!r}")
-
-
-#: The keys read from the ``"next"`` sub-tensordict, given relative to it.
-NEXT_KEYS = ("next_actor_input", "next_belief", "applied_action", "reward", "done", "terminated", "valid")
-#: The keys for which ``set_keys(name=None)`` switches something off.
-_OPTIONAL_KEYS = ("applied_action", "valid")
-
-
-def _check_key(name: str, key) -> NestedKey:
-    ok = isinstance(key, str) or (
-        isinstance(key, tuple) and len(key) > 0 and all(isinstance(k, str) for k in key)
-    )
-    if not ok:
-        raise ValueError(f"key {name} must be a str or a non-empty tuple of str, got {key!r}")
-    if isinstance(key, tuple) and len(key) == 1:
-        key = key[0]
-    if name in NEXT_KEYS and (key == "next" or (isinstance(key, tuple) and key[0] == "next")):
-        rel = key[1:] if isinstance(key, tuple) else ()
-        rel = rel[0] if len(rel) == 1 else rel
-        raise ValueError(
-            f"key {name}={key!r} is a full path, but {name} is read from the 'next' step and given "
-            f"relative to it, as torchrl's SACLoss takes reward='reward' for ('next', 'reward'): "
-            f"pass {name}={rel!r}."
-        )
-    return key
 
 
 # ------------------------------------------------------------ the tanh-Gaussian actor
@@ -191,7 +169,7 @@ def sample_generic(actor, key, x):
     return action, log_prob.reshape(x.shape[:-1])
 
 
-class BSACLoss(LossModule):
+class BSACLoss(KeyedLoss):
     """Belief-State Actor-Critic loss (also SACAS, Mapping and delay-free SAC by keys).
 
     Args:
@@ -231,14 +209,16 @@ class BSACLoss(LossModule):
             updated (:class:`~torchrl_teleop.objectives.BSACUpdater` skips its soft
             update). Default False (Eq. 24 with a target critic).
 
-    Keys (``set_keys``; see :class:`_AcceptedKeys` and docs/keys.md) follow
-    torchrl's convention: the keys of the transition's outcome (robot step t),
-    read from the ``"next"`` sub-tensordict, are given relative to it
-    (``reward="reward"`` means ``("next", "reward")``, as in ``SACLoss``); the
-    others are keys of the row. ``action`` is the env's action key (the
-    policy's ``a_t``); the command that acted on the robot is
-    ``applied_action`` (ActionDelay's ``u_t``), or ``action`` when
-    ``applied_action`` is None. So torchrl's ``SACTrainer``, which calls
+    Keys (``set_keys``; see :class:`_AcceptedKeys`, docs/keys.md and
+    :class:`~torchrl_teleop.objectives.keyed.KeyedLoss`) follow torchrl's
+    convention: the keys of the transition's outcome (robot step t), read from
+    the ``"next"`` sub-tensordict, are given relative to it (``reward="reward"``
+    means ``("next", "reward")``, as in ``SACLoss``); the others are keys of the
+    row; ``set_keys(name=None)`` restores a key's default. ``action`` is the
+    env's action key (the policy's ``a_t``); the command that acted on the
+    robot is ``applied_action`` (ActionDelay's ``u_t``), or ``action`` after
+    ``set_keys(applied_action=NO_KEY)``; ``set_keys(valid=NO_KEY)`` trains on
+    every row. So torchrl's ``SACTrainer``, which calls
     ``set_keys(reward="reward", done="done", terminated="terminated",
     action="action")``, leaves BSAC's training tuple as it is.
 
@@ -307,25 +287,27 @@ class BSACLoss(LossModule):
             next_belief: *next*, b_{j+1}. Default ``"belief"``.
             action: the env's action key, the policy's own a_t. Default
                 ``"action"``; it is the command that acted only when
-                ``applied_action`` is None (Mapping, delay-free SAC).
+                ``applied_action`` is switched off (Mapping, delay-free SAC).
             applied_action: *next*, the command that acted, u_t. Default
-                ``"applied_action"``; ``None`` means ``action``.
+                ``"applied_action"``; ``NO_KEY`` switches it off (``action`` acted).
             reward: *next*. Default ``"reward"``.
             done: *next*. Default ``"done"``; declared for torchrl tooling, not
                 read: only ``terminated`` stops bootstrapping.
             terminated: *next*. Default ``"terminated"``.
             valid: *next*, bool mask of rows to train on. Default
-                ``"applied_valid"``; ``set_keys(valid=None)`` means every row
+                ``"applied_valid"``; ``set_keys(valid=NO_KEY)`` means every row
                 is valid.
             priority: where ``forward`` writes the per-row TD error. Default
                 ``"td_error"``.
             discount: the per-row discount of the bootstrap, gamma ** m, written by
                 :func:`~torchrl_teleop.objectives.nstep.n_step_rows` for n-step
-                targets (``set_keys(discount="discount")``). Default ``None``: every
+                targets (``set_keys(discount="discount")``). Default ``NO_KEY``: every
                 row bootstraps one step ahead with ``gamma``.
 
-        ``None`` restores a key's default, as in torchrl, except for
-        ``applied_action`` and ``valid``, where it switches them off.
+        ``None`` restores a key's default, as in torchrl; :data:`~torchrl_teleop.objectives.NO_KEY`
+        switches ``applied_action``, ``valid`` or ``discount`` off. (``set_keys(valid=None)``
+        and ``set_keys(applied_action=None)`` still switch those off, with a
+        DeprecationWarning.)
         """
 
         actor_input: NestedKey = ("next", "decision_augmented")
@@ -333,18 +315,22 @@ class BSACLoss(LossModule):
         belief: NestedKey = "belief"
         next_belief: NestedKey = "belief"
         action: NestedKey = "action"
-        applied_action: NestedKey | None = "applied_action"
+        applied_action: NestedKey = "applied_action"
         reward: NestedKey = "reward"
         done: NestedKey = "done"
         terminated: NestedKey = "terminated"
-        valid: NestedKey | None = "applied_valid"
+        valid: NestedKey = "applied_valid"
         priority: NestedKey = "td_error"
-        discount: NestedKey | None = None
+        discount: NestedKey = NO_KEY
 
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
-    default_value_estimator = ValueEstimators.TD0
-    SUPPORTED_VALUE_ESTIMATORS = (ValueEstimators.TD0,)
+    #: The keys read from the ``"next"`` sub-tensordict, given relative to it.
+    NEXT_KEYS = ("next_actor_input", "next_belief", "applied_action", "reward", "done", "terminated", "valid")
+    OPTIONAL_KEYS = ("applied_action", "valid", "discount")
+    READ_KEYS = ("actor_input", "next_actor_input", "belief", "next_belief", "acting", "reward", "done", "terminated",
+                 "valid", "discount")
+    KEYS_HELP = "see docs/keys.md, bsac_keys() and set_keys()"
     out_keys = ["loss_actor", "loss_qvalue", "loss_alpha", "alpha", "entropy"]
 
     actor_network: TensorDictModule
@@ -365,7 +351,6 @@ class BSACLoss(LossModule):
         loss_function: str = "l2",
         crossq: bool = False,
     ) -> None:
-        self._in_keys = None
         super().__init__()
         if not isinstance(actor_network, ProbabilisticTensorDictSequential):
             raise ValueError(
@@ -409,7 +394,7 @@ class BSACLoss(LossModule):
             self.qvalue_network_params.apply(lambda p: nn.Buffer(p.data.clone()), filter_empty=False),
             no_convert=True,
         )
-        self._has_update_associated["qvalue_network"] = False
+        set_target_updater(self, "qvalue_network", False)
 
         device = next(self.qvalue_network.parameters()).device
         log_alpha = torch.tensor(math.log(alpha_init), device=device)
@@ -488,76 +473,22 @@ class BSACLoss(LossModule):
         """Tells torchrl's LossModule that the target critic has an updater (an
         updater of this library, :class:`~torchrl_teleop.objectives.BSACUpdater`,
         or torchrl's ``SoftUpdate``), so that using the target raises no warning."""
-        self._has_update_associated["qvalue_network"] = True
+        set_target_updater(self, "qvalue_network", True)
 
     def critic_param_lists(self) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
         """(online, target): the critic's parameters and their target copies, in
         the same order (what a soft update pairs); cached."""
-        # Cached under a "_cache" name: LossModule drops those on .to()/_apply.
-        cached = self.__dict__.get("_cache_param_lists")
+        # Cached under a LOSS_CACHE_PREFIX name: LossModule drops those on .to()/_apply.
+        cached = self.__dict__.get(_PARAM_LISTS)
         if cached is None:
             online = self.qvalue_network.param_list()
             names = {id(p): n for n, p in self.qvalue_network.named_parameters()}
             target_td = self.target_qvalue_network_params
             target = [target_td.get(tuple(names[id(p)].split("."))) for p in online]
-            cached = self.__dict__["_cache_param_lists"] = (online, target)
+            cached = self.__dict__[_PARAM_LISTS] = (online, target)
         return cached
 
-    # ------------------------------------------------------------ keys, etc.
-    def set_keys(self, **kwargs) -> None:
-        """Set the tensordict keys (see :class:`_AcceptedKeys`): keys of the
-        ``"next"`` step relative to it.
-
-        ``valid=None`` disables the row mask and ``applied_action=None`` makes
-        ``action`` the command that acted; ``None`` for any other key restores
-        its default.
-        """
-        allowed = [f.name for f in fields(self._AcceptedKeys)]
-        for name, value in kwargs.items():
-            if name not in allowed:
-                raise ValueError(f"{name} is not an accepted key; accepted keys are {allowed}")
-            if value is None and name not in _OPTIONAL_KEYS:
-                value = getattr(self.default_keys(), name)
-            if value is not None:
-                value = _check_key(name, value)
-            setattr(self.tensor_keys, name, value)
-        self._forward_value_estimator_keys()
-
-    def _full_key(self, name: str) -> NestedKey | None:
-        """The key ``name`` as a full path of the row (None if switched off)."""
-        key = getattr(self.tensor_keys, name)
-        if key is None or name not in NEXT_KEYS:
-            return key
-        return ("next", *key) if isinstance(key, tuple) else ("next", key)
-
-    def _forward_value_estimator_keys(self, **kwargs) -> None:
-        # The TD(0) target is computed in the loss itself; only in_keys and
-        # the full paths change.
-        self._in_keys = None
-        names = ("actor_input", "next_actor_input", "belief", "next_belief", "reward", "terminated")
-        full = {name: self._full_key(name) for name in names}
-        full["acting"] = self._full_key("applied_action") or self._full_key("action")
-        full["valid"] = self._full_key("valid")
-        full["discount"] = self._full_key("discount")
-        self.__dict__["_full_keys"] = full
-
-    @property
-    def in_keys(self):
-        if self._in_keys is None:
-            f = self._full_key
-            keys = [f("actor_input"), f("next_actor_input"), f("belief"), f("next_belief"),
-                    f("applied_action") or f("action"), f("reward"), f("done"), f("terminated")]
-            if self.tensor_keys.valid is not None:
-                keys.append(f("valid"))
-            if self.tensor_keys.discount is not None:
-                keys.append(f("discount"))
-            self._in_keys = list(dict.fromkeys(keys))
-        return self._in_keys
-
-    @in_keys.setter
-    def in_keys(self, values):
-        self._in_keys = values
-
+    # ------------------------------------------------------------ n-step, discount
     def n_step_rows(self, rows: TensorDictBase, n: int) -> TensorDictBase:
         """``rows`` (batch shape ``[*B, T]``, T consecutive steps per env) with this loss's
         n-step targets (:func:`~torchrl_teleop.objectives.nstep.n_step_rows`): its next actor
@@ -613,7 +544,7 @@ class BSACLoss(LossModule):
         if isinstance(gamma, bool) or not isinstance(gamma, (int, float)) or not 0.0 <= gamma <= 1.0:
             raise ValueError(f"gamma must be a float in [0, 1], got {gamma!r}")
         self.gamma = float(gamma)
-        self._value_estimator = None
+        self.value_estimator = None
         self.value_type = ValueEstimators.TD0
         return self
 
@@ -639,36 +570,10 @@ class BSACLoss(LossModule):
         (x, next_x, belief, next_belief, action, reward, terminated, valid, discount);
         read once per update (``valid``, ``discount``: None where the key is switched
         off). A missing key raises a KeyError naming it."""
-        full = self.__dict__.get("_full_keys")
-        if full is None:
-            self._forward_value_estimator_keys()
-            full = self._full_keys
         names = ("actor_input", "next_actor_input", "belief", "next_belief", "acting", "reward", "terminated")
-        out = []
-        for name in names:
-            key = full[name]
-            value = td.get(key, None)
-            if value is None:
-                shown = {"acting": "applied_action" if self.tensor_keys.applied_action is not None else "action"}.get(name, name)
-                raise KeyError(
-                    f"BSACLoss reads {shown}={key!r}, which the tensordict lacks; "
-                    "see docs/keys.md, bsac_keys() and set_keys()"
-                )
-            out.append(value)
-        x, next_x, belief, next_belief, action, reward, terminated = out
-        valid = None
-        if full["valid"] is not None:
-            valid = td.get(full["valid"], None)
-            if valid is None:
-                raise KeyError(f"BSACLoss reads valid={full['valid']!r}, which the tensordict lacks (set_keys(valid=None) for none)")
-            valid = valid.reshape(-1)
-        discount = None
-        if full["discount"] is not None:
-            discount = td.get(full["discount"], None)
-            if discount is None:
-                raise KeyError(f"BSACLoss reads discount={full['discount']!r}, which the tensordict lacks "
-                               "(n_step_rows writes it; set_keys(discount=None) for one-step targets)")
-            discount = discount.reshape(-1)
+        x, next_x, belief, next_belief, action, reward, terminated = (self._get(td, name) for name in names)
+        valid = self._valid(td)
+        discount = self._discount(td)
         return (
             x.flatten(0, -2),
             next_x.flatten(0, -2),

@@ -1,29 +1,98 @@
-"""What the losses with an actor of their own share (:class:`~torchrl_teleop.objectives.ADSACLoss`,
-:class:`~torchrl_teleop.objectives.VDPOLoss`): :class:`KeyedLoss`, BSACLoss's key
-convention (``set_keys``, keys of ``"next"`` relative to it) and its named
-parameter groups, and the tanh-Gaussian sampling of a ``make_actor`` policy.
+"""The key handling of the library's losses (:class:`~torchrl_teleop.objectives.BSACLoss`,
+:class:`~torchrl_teleop.objectives.ADSACLoss`, :class:`~torchrl_teleop.objectives.VDPOLoss`):
+:class:`KeyedLoss`, and :data:`NO_KEY`, the value that switches an optional key off.
+
+The keys follow torchrl's ``LossModule.set_keys``: ``set_keys(name=key)`` sets a
+key, ``set_keys(name=None)`` restores its default, and the keys of the
+transition's outcome, read from the ``"next"`` sub-tensordict, are given
+relative to it (``reward="reward"`` means ``("next", "reward")``, as in torchrl's
+``SACLoss``). A loss's optional keys (the validity mask ``valid``, the applied
+command ``applied_action``, the n-step ``discount``) are switched off with
+:data:`NO_KEY`: ``set_keys(valid=NO_KEY)`` trains on every row,
+``set_keys(applied_action=NO_KEY)`` makes ``action`` the command that acted,
+``set_keys(discount=NO_KEY)`` (the default) bootstraps one step with ``gamma``.
+(``set_keys(valid=None)`` and ``set_keys(applied_action=None)`` still switch
+those two off, as in earlier releases, with a DeprecationWarning; None will
+restore their defaults.)
+
+Example:
+    >>> import torch
+    >>> from torchrl.data import Bounded
+    >>> from torchrl_teleop.modules import make_actor, make_critic
+    >>> from torchrl_teleop.objectives import NO_KEY, BSACLoss
+    >>> spec = Bounded(-torch.ones(3), torch.ones(3), (3,))
+    >>> loss = BSACLoss(make_actor("augmented", 8, spec), make_critic(5, 3))
+    >>> ("next", "applied_valid") in loss.in_keys
+    True
+    >>> loss.set_keys(valid=NO_KEY, reward="cost")  # every row valid; ("next", "cost") is the reward
+    >>> ("next", "applied_valid") in loss.in_keys, ("next", "cost") in loss.in_keys
+    (False, True)
+    >>> loss.set_keys(reward=None)  # None restores the default, as in torchrl
+    >>> loss.set_keys(valid="applied_valid")  # the mask back on
+    >>> loss.tensor_keys.valid, loss.tensor_keys.reward
+    ('applied_valid', 'reward')
+    >>> loss.tensor_keys.discount  # off by default (one-step targets)
+    NO_KEY
 """
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import fields
 
 import torch
-from tensordict import TensorDict, TensorDictBase
+from tensordict import TensorDictBase
 from tensordict.nn import ProbabilisticTensorDictSequential
 from tensordict.utils import NestedKey
-from torch import nn
 
 from torchrl.objectives.common import LossModule
 from torchrl.objectives.utils import ValueEstimators
 
-from torchrl_teleop._checks import check_positive
-from torchrl_teleop.objectives.bsac import BSACLoss, sample_generic, sample_tanh_gaussian, tanh_gaussian_parts  # noqa: F401 (re-exported)
+__all__ = ["NO_KEY", "KeyedLoss", "check_actor"]
 
-__all__ = ["KeyedLoss", "check_actor", "sample_generic", "sample_tanh_gaussian", "tanh_gaussian_parts"]
 
-# ------------------------------------------------------------------ helpers
+class _NoKey:
+    """The type of :data:`NO_KEY` (one instance; it survives copy, deepcopy and pickle)."""
+
+    __slots__ = ()
+    _instance = None
+
+    def __new__(cls):
+        if cls._instance is None:
+            cls._instance = super().__new__(cls)
+        return cls._instance
+
+    def __repr__(self) -> str:
+        return "NO_KEY"
+
+    def __reduce__(self):
+        return "NO_KEY"  # pickled by reference to this module's NO_KEY
+
+    def __copy__(self):
+        return self
+
+    def __deepcopy__(self, memo):
+        return self
+
+
+#: The value of an optional key that the loss does not read: ``set_keys(valid=NO_KEY)``
+#: switches the validity mask off (every row is trained on), ``set_keys(applied_action=NO_KEY)``
+#: makes ``action`` the command that acted, ``set_keys(discount=NO_KEY)`` gives one-step targets.
+#: ``loss.tensor_keys.<name> is NO_KEY`` tells whether a key is off.
+NO_KEY = _NoKey()
+
+#: What switching each optional key off means (for the messages).
+_OFF_MEANS = {
+    "valid": "the validity mask (every row is then trained on)",
+    "applied_action": "the applied command (the env's action is then the command that acted)",
+    "discount": "the per-row discount (every row then bootstraps one step with gamma)",
+}
+#: The keys for which ``set_keys(name=None)`` used to switch the key off (deprecated: use NO_KEY).
+_NONE_SWITCHED_OFF = ("applied_action", "valid")
+
+
 def check_actor(name: str, actor) -> NestedKey:
+    """The one key ``actor`` (a ``ProbabilisticTensorDictSequential``) reads; ValueError otherwise."""
     if not isinstance(actor, ProbabilisticTensorDictSequential):
         raise ValueError(
             f"{name} must be a ProbabilisticTensorDictSequential (e.g. a torchrl ProbabilisticActor "
@@ -36,19 +105,39 @@ def check_actor(name: str, actor) -> NestedKey:
 
 
 class KeyedLoss(LossModule):
-    """Key handling shared by ADSACLoss and VDPOLoss (BSACLoss's convention).
+    """A torchrl ``LossModule`` with the library's key handling (the base of BSACLoss, ADSACLoss, VDPOLoss).
 
-    Subclasses set ``NEXT_KEYS`` (read from ``"next"``, given relative to it),
-    ``OPTIONAL_KEYS`` (``None`` switches them off) and ``READ_KEYS`` (the
-    names whose full paths ``in_keys`` lists, in order).
+    A subclass declares its keys in an ``_AcceptedKeys`` dataclass (with
+    ``default_keys = _AcceptedKeys``) and sets:
+
+    - ``NEXT_KEYS``: the names of the keys read from ``"next"``, given relative to
+      it (a full path such as ``("next", "reward")`` raises a ValueError that says
+      what to pass);
+    - ``OPTIONAL_KEYS``: the names that :data:`NO_KEY` may switch off;
+    - ``READ_KEYS``: the names whose full paths :attr:`in_keys` lists, in order
+      (``"acting"``: the command that acted, ``applied_action`` or else ``action``;
+      switched-off keys are left out);
+    - ``KEYS_HELP``: where a KeyError for a missing entry points the reader.
+
+    :meth:`set_keys` follows torchrl: a key sets it, ``None`` restores the default,
+    and :data:`NO_KEY` switches an optional key off. ``set_keys(valid=None)`` and
+    ``set_keys(applied_action=None)`` still switch those keys off, with a
+    DeprecationWarning: pass ``NO_KEY`` for that; ``None`` will restore their
+    defaults as for every other key.
     """
 
     NEXT_KEYS: tuple[str, ...] = ()
     OPTIONAL_KEYS: tuple[str, ...] = ("applied_action", "valid")
     READ_KEYS: tuple[str, ...] = ()
+    KEYS_HELP: str = "see docs/keys.md and set_keys()"
     default_value_estimator = ValueEstimators.TD0
     SUPPORTED_VALUE_ESTIMATORS = (ValueEstimators.TD0,)
 
+    def __init__(self) -> None:
+        self._in_keys = None
+        super().__init__()
+
+    # ------------------------------------------------------------------ set_keys
     def _check_key(self, name: str, key) -> NestedKey:
         ok = isinstance(key, str) or (isinstance(key, tuple) and len(key) > 0 and all(isinstance(k, str) for k in key))
         if not ok:
@@ -60,44 +149,82 @@ class KeyedLoss(LossModule):
             rel = rel[0] if len(rel) == 1 else rel
             raise ValueError(
                 f"key {name}={key!r} is a full path, but {name} is read from the 'next' step and given "
-                f"relative to it (as torchrl's SACLoss takes reward='reward'): pass {name}={rel!r}."
+                f"relative to it, as torchrl's SACLoss takes reward='reward' for ('next', 'reward'): "
+                f"pass {name}={rel!r}."
             )
         return key
 
     def set_keys(self, **kwargs) -> None:
-        """Set the tensordict keys (see ``_AcceptedKeys``); keys of the ``"next"`` step relative to it.
+        """Set the tensordict keys (the names of ``_AcceptedKeys``), as torchrl's ``LossModule.set_keys``.
 
-        ``valid=None`` disables the row mask and ``applied_action=None`` makes
-        ``action`` the command that acted; ``None`` for any other key restores
-        its default.
+        ``name=key`` sets a key (keys of the ``"next"`` step relative to it),
+        ``name=None`` restores its default, ``name=NO_KEY`` switches an optional
+        key off (``valid``: every row is trained on; ``applied_action``: the env's
+        ``action`` is the command that acted; ``discount``: one-step targets).
+
+        ``valid=None`` and ``applied_action=None`` still switch those keys off, as
+        in earlier releases, and warn (DeprecationWarning): pass ``NO_KEY``.
         """
         allowed = [f.name for f in fields(self._AcceptedKeys)]
         for name, value in kwargs.items():
             if name not in allowed:
                 raise ValueError(f"{name} is not an accepted key; accepted keys are {allowed}")
-            if value is None and name not in self.OPTIONAL_KEYS:
+            if value is None and name in _NONE_SWITCHED_OFF and name in self.OPTIONAL_KEYS:
+                warnings.warn(
+                    f"set_keys({name}=None) switches off {_OFF_MEANS[name]}; this is deprecated: pass "
+                    f"{name}=NO_KEY (from torchrl_teleop.objectives import NO_KEY) to switch it off. None will "
+                    f"restore the default {getattr(self.default_keys(), name)!r}, as for every other key and in "
+                    "torchrl's LossModule.set_keys.",
+                    DeprecationWarning,
+                    stacklevel=2,
+                )
+                value = NO_KEY
+            elif value is None:
                 value = getattr(self.default_keys(), name)
-            if value is not None:
+            elif value is NO_KEY and name not in self.OPTIONAL_KEYS:
+                raise ValueError(
+                    f"{name}=NO_KEY: {type(self).__name__} always reads {name}; only "
+                    f"{list(self.OPTIONAL_KEYS)} can be switched off (None restores the default "
+                    f"{getattr(self.default_keys(), name)!r})"
+                )
+            if value is not NO_KEY:
                 value = self._check_key(name, value)
             setattr(self.tensor_keys, name, value)
-        self._in_keys = None
+        self._forward_value_estimator_keys()
 
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        # These losses compute their TD(0) targets themselves: only in_keys and
+        # the cached full paths change.
+        self._in_keys = None
+        full = {f.name: self._full_key(f.name) for f in fields(self._AcceptedKeys)}
+        full["acting"] = full["applied_action"] or full["action"]
+        self.__dict__["_full_keys"] = full
+
+    # ------------------------------------------------------------------ full paths
     def _full_key(self, name: str) -> NestedKey | None:
+        """The key ``name`` as a full path of the row (None if switched off)."""
         key = getattr(self.tensor_keys, name)
-        if key is None or name not in self.NEXT_KEYS:
+        if key is NO_KEY or key is None:
+            return None
+        if name not in self.NEXT_KEYS:
             return key
         return ("next", *key) if isinstance(key, tuple) else ("next", key)
 
+    def _full(self, name: str) -> NestedKey | None:
+        """:meth:`_full_key` (``"acting"``: the command that acted), from the cache set_keys refreshes."""
+        full = self.__dict__.get("_full_keys")
+        if full is None:
+            self._forward_value_estimator_keys()
+            full = self.__dict__["_full_keys"]
+        return full[name]
+
     def _acting_key(self) -> NestedKey:
-        return self._full_key("applied_action") or self._full_key("action")
+        return self._full("acting")
 
     @property
     def in_keys(self):
         if self._in_keys is None:
-            keys = [self._acting_key() if n == "acting" else self._full_key(n) for n in self.READ_KEYS]
-            keys.append(self._full_key("done"))
-            if self.tensor_keys.valid is not None:
-                keys.append(self._full_key("valid"))
+            keys = [self._full(n) for n in self.READ_KEYS]
             self._in_keys = list(dict.fromkeys(k for k in keys if k is not None))
         return self._in_keys
 
@@ -105,93 +232,31 @@ class KeyedLoss(LossModule):
     def in_keys(self, values):
         self._in_keys = values
 
+    # ------------------------------------------------------------------ reading
     def _get(self, td: TensorDictBase, name: str) -> torch.Tensor:
-        key = self._acting_key() if name == "acting" else self._full_key(name)
-        value = td.get(key, None)
+        """The entry ``name`` of ``td`` (``"acting"``: the command that acted); a KeyError names it."""
+        key = self._full(name)
+        value = td.get(key, None) if key is not None else None
         if value is None:
             shown = name
             if name == "acting":
-                shown = "applied_action" if self.tensor_keys.applied_action is not None else "action"
+                shown = "applied_action" if self._full("applied_action") is not None else "action"
+            hint = f" (set_keys({shown}=NO_KEY) to read none)" if shown in self.OPTIONAL_KEYS else ""
+            if shown == "discount":
+                hint = " (n_step_rows writes it; set_keys(discount=NO_KEY) for one-step targets)"
             raise KeyError(
-                f"{type(self).__name__} reads {shown}={key!r}, which the tensordict lacks; "
-                "see docs/keys.md, docs/algorithms.md and set_keys()"
+                f"{type(self).__name__} reads {shown}={key!r}, which the tensordict lacks{hint}; {self.KEYS_HELP}"
             )
         return value
 
     def _valid(self, td: TensorDictBase) -> torch.Tensor | None:
-        if self.tensor_keys.valid is None:
+        """The (N,) validity mask, None where ``valid`` is switched off."""
+        if self._full("valid") is None:
             return None
         return self._get(td, "valid").reshape(-1)
 
-    def _named_groups(self) -> list[tuple[str, list[nn.Parameter], str]]:
-        """(group name, parameters, which lr) for :meth:`param_groups`; per subclass."""
-        raise NotImplementedError
-
-    def param_groups(
-        self,
-        lr: float = 3e-4,
-        *,
-        actor_lr: float | None = None,
-        critic_lr: float | None = None,
-        alpha_lr: float | None = None,
-    ) -> list[dict]:
-        """Named parameter groups for one ``torch.optim.Adam(loss.param_groups(...))``.
-
-        Every parameter of the loss is in exactly one group; group names follow
-        :class:`~torchrl_teleop.objectives.BSACUpdater` ("actor", "critic",
-        "alpha") plus this loss's second actor. ``actor_lr`` applies to both
-        actors, ``critic_lr`` to the critics, ``alpha_lr`` to the temperatures
-        (no "alpha" group with ``fixed_alpha``); each defaults to ``lr``.
-        """
-        rates = {"lr": check_positive("lr", lr)}
-        for name, value in (("actor_lr", actor_lr), ("critic_lr", critic_lr), ("alpha_lr", alpha_lr)):
-            rates[name] = rates["lr"] if value is None else check_positive(name, value)
-        return [{"name": name, "params": params, "lr": rates[which]} for name, params, which in self._named_groups() if params]
-
-    @staticmethod
-    def _weights(valid: torch.Tensor | None, dtype) -> torch.Tensor | None:
-        if valid is None:
+    def _discount(self, td: TensorDictBase) -> torch.Tensor | None:
+        """The (N,) per-row discount, None where ``discount`` is switched off."""
+        if self._full("discount") is None:
             return None
-        w = valid.to(dtype)
-        return w / w.sum().clamp_min(1.0)
-
-    @staticmethod
-    def _mean_valid(v: torch.Tensor, weights: torch.Tensor | None) -> torch.Tensor:
-        return v.mean() if weights is None else torch.dot(v, weights)
-
-    # The critic and its target live in the inner BSACLoss; they are exposed
-    # here under the names torchrl's SoftUpdate looks for.
-    def _setup_inner_sac(self, name: str, inner: BSACLoss) -> None:
-        inner.declare_target_updater()  # the outer loss owns the update
-        setattr(self, name, inner)
-        self.__dict__["_sac_name"] = name
-        self.target_qvalue_network_params = inner.target_qvalue_network_params
-        self._has_update_associated["qvalue_network"] = False
-
-    @property
-    def _sac(self) -> BSACLoss:
-        return self._modules[self.__dict__["_sac_name"]]
-
-    @property
-    def qvalue_network(self) -> nn.Module:
-        return self._sac.qvalue_network
-
-    @property
-    def qvalue_network_params(self) -> TensorDict:
-        """The online critic parameters (the source of the target's soft update)."""
-        return self._sac.qvalue_network_params
-
-    @property
-    def gamma(self) -> float:
-        return self._sac.gamma
-
-    def make_value_estimator(self, value_type: ValueEstimators | None = None, **hyperparams):
-        """Only TD(0) (``make_value_estimator(ValueEstimators.TD0, gamma=...)`` sets the discount)."""
-        if self.__dict__.get("_sac_name") not in self._modules:  # not set up yet
-            return self
-        self._sac.make_value_estimator(value_type, **hyperparams)
-        self.value_type = ValueEstimators.TD0
-        return self
-
-
-# ------------------------------------------------------------------ the loss
+        return self._get(td, "discount").reshape(-1)

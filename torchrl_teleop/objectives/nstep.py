@@ -99,7 +99,7 @@ def loss_n_step_rows(loss, rows: TensorDictBase, n: int, shift: Sequence[str]) -
     (``"next_belief"``, ...) that the target bootstraps from; reward, done, terminated and the
     ``discount`` key it writes are the loss's. Refused unless the loss reads a discount
     (``set_keys(discount="discount")``). The ``n_step_rows`` method of BSACLoss and VDPOLoss."""
-    if loss.tensor_keys.discount is None:
+    if loss._full_key("discount") is None:  # switched off (NO_KEY)
         raise ValueError("n_step_rows writes a per-row discount that the loss must read: "
                          "call set_keys(discount=\"discount\") first")
     f = loss._full_key

@@ -75,8 +75,9 @@ from tensordict.nn import NormalParamExtractor, ProbabilisticTensorDictSequentia
 from tensordict.utils import NestedKey
 from torch import nn
 
-from torchrl_teleop.objectives.keyed import KeyedLoss, check_actor, tanh_gaussian_parts
-from torchrl_teleop.objectives.bsac import BSACLoss
+from torchrl_teleop.objectives.bsac import tanh_gaussian_parts
+from torchrl_teleop.objectives.inner_sac import InnerSACLoss
+from torchrl_teleop.objectives.keyed import NO_KEY, check_actor
 
 __all__ = ["VDPOLoss"]
 
@@ -102,7 +103,7 @@ def _gaussian_kl(loc, scale, ref_loc, ref_scale) -> torch.Tensor:
     return 0.5 * (var_ratio + mean_term - 1.0 - var_ratio.log()).sum(-1)
 
 
-class VDPOLoss(KeyedLoss):
+class VDPOLoss(InnerSACLoss):
     """VDPO: a delay-free reference SAC, a belief of the true state, and BC of the delayed policy.
 
     Args:
@@ -192,36 +193,42 @@ class VDPOLoss(KeyedLoss):
                 input and the belief regression target. Default ``"belief"``.
             next_belief: *next*, s_{t+1}. Default ``"belief"``.
             action: the env's action key. Default ``"action"``; the command
-                that acted only when ``applied_action`` is None.
-            applied_action: *next*, u_t. Default ``"applied_action"``; ``None`` means ``action``.
+                that acted only when ``applied_action`` is switched off.
+            applied_action: *next*, u_t. Default ``"applied_action"``; ``NO_KEY`` switches it
+                off (``action`` acted).
             reward: *next*. Default ``"reward"``.
             done: *next*. Default ``"done"`` (declared, not read).
             terminated: *next*. Default ``"terminated"``.
             valid: *next*, bool mask of rows to train on. Default
-                ``"applied_valid"``; ``None``: every row.
+                ``"applied_valid"``; ``NO_KEY``: every row.
             priority: where ``forward`` writes the per-row TD error. Default ``"td_error"``.
             discount: the per-row discount of the reference critic's bootstrap, gamma ** m,
                 written by :meth:`VDPOLoss.n_step_rows` for n-step targets
-                (``set_keys(discount="discount")``). Default ``None``: every row's is ``gamma``.
+                (``set_keys(discount="discount")``). Default ``NO_KEY``: every row's is ``gamma``.
+
+        ``None`` restores a key's default (as in torchrl), :data:`~torchrl_teleop.objectives.NO_KEY`
+        switches ``applied_action``, ``valid`` or ``discount`` off (see
+        :class:`~torchrl_teleop.objectives.keyed.KeyedLoss`).
         """
 
         actor_input: NestedKey = ("next", "decision_augmented")
         belief: NestedKey = "belief"
         next_belief: NestedKey = "belief"
         action: NestedKey = "action"
-        applied_action: NestedKey | None = "applied_action"
+        applied_action: NestedKey = "applied_action"
         reward: NestedKey = "reward"
         done: NestedKey = "done"
         terminated: NestedKey = "terminated"
-        valid: NestedKey | None = "applied_valid"
+        valid: NestedKey = "applied_valid"
         priority: NestedKey = "td_error"
-        discount: NestedKey | None = None
+        discount: NestedKey = NO_KEY
 
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
     NEXT_KEYS = ("next_belief", "applied_action", "reward", "done", "terminated", "valid")
     OPTIONAL_KEYS = ("applied_action", "valid", "discount")
-    READ_KEYS = ("actor_input", "belief", "next_belief", "acting", "reward", "terminated", "discount")
+    READ_KEYS = ("actor_input", "belief", "next_belief", "acting", "reward", "terminated", "discount", "done", "valid")
+    KEYS_HELP = "see docs/keys.md, docs/algorithms.md and set_keys()"
     out_keys = ["loss_bc", "loss_belief", "loss_reference_actor", "loss_qvalue", "loss_alpha", "alpha", "entropy"]
 
     def __init__(
@@ -239,7 +246,6 @@ class VDPOLoss(KeyedLoss):
         loss_function: str = "l2",
         bc_through_encoder: bool = True,
     ) -> None:
-        self._in_keys = None
         super().__init__()
         check_actor("actor_network", actor_network)
         check_actor("reference_actor_network", reference_actor_network)
@@ -265,23 +271,20 @@ class VDPOLoss(KeyedLoss):
         if not ref_linears:
             raise ValueError("reference_actor_network's network has no nn.Linear layer to read the state size from")
         belief_dim = ref_linears[0].in_features
-        if action_spec is None:
-            action_spec = getattr(reference_actor_network, "spec", None)
-            if action_spec is None:
-                action_spec = getattr(actor_network, "spec", None)
-        inner = BSACLoss(
+        self.actor_network = actor_network
+        self._setup_inner_sac(
+            "reference_sac",
             reference_actor_network,
             qvalue_network,
-            num_qvalue_nets=num_qvalue_nets,
+            spec_sources=(reference_actor_network, actor_network),
             action_spec=action_spec,
+            num_qvalue_nets=num_qvalue_nets,
             alpha_init=alpha_init,
             fixed_alpha=fixed_alpha,
             target_entropy=target_entropy,
             gamma=gamma,
             loss_function=loss_function,
         )
-        self.actor_network = actor_network
-        self._setup_inner_sac("reference_sac", inner)
         self.bc_through_encoder = bc_through_encoder
         self.fixed_alpha = fixed_alpha
         # The encoder, output layer and extractor are the actor's own modules
@@ -372,7 +375,7 @@ class VDPOLoss(KeyedLoss):
         reward = self._get(tensordict, "reward").reshape(-1, 1)
         terminated = self._get(tensordict, "terminated").reshape(-1, 1)
         valid = self._valid(tensordict)
-        discount = None if self.tensor_keys.discount is None else self._get(tensordict, "discount").reshape(-1)
+        discount = self._discount(tensordict)
         if noise is not None and noise.shape != (2, *action.shape):
             raise ValueError(f"noise must have shape (2, N, A) = {(2, *action.shape)}, got {tuple(noise.shape)}")
         if s.shape[-1] != self.belief_decoder.out_features:
