@@ -98,6 +98,20 @@ def test_the_three_losses_share_one_key_base(name):
         assert type(loss._sac) is BSACLoss
 
 
+SHARED_KEYS = ("action", "applied_action", "reward", "done", "terminated", "valid", "priority")
+
+
+@pytest.mark.parametrize("cls", [BSACLoss, ADSACLoss, VDPOLoss])
+def test_the_shared_keys_are_declared_once(cls):
+    assert issubclass(cls._AcceptedKeys, KeyedLoss._AcceptedKeys) and cls.default_keys is cls._AcceptedKeys
+    assert [f.name for f in fields(KeyedLoss._AcceptedKeys)] == list(SHARED_KEYS)
+    own = cls._AcceptedKeys.__dict__.get("__annotations__", {})
+    assert not set(own) & set(SHARED_KEYS), f"{cls.__name__} redeclares {set(own) & set(SHARED_KEYS)}"
+    assert set(KeyedLoss.NEXT_KEYS) <= set(cls.NEXT_KEYS)
+    defaults = cls._AcceptedKeys()
+    assert (defaults.action, defaults.applied_action, defaults.valid) == ("action", "applied_action", "applied_valid")
+
+
 # ------------------------------------------------------------------ None restores the default
 @pytest.mark.parametrize("name", MAKERS)
 def test_none_restores_the_default_of_every_key(name):

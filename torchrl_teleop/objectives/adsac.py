@@ -145,8 +145,10 @@ class ADSACLoss(InnerSACLoss):
     """
 
     @dataclass
-    class _AcceptedKeys:
-        """The tensordict keys ADSACLoss reads (all settable with ``set_keys``).
+    class _AcceptedKeys(InnerSACLoss._AcceptedKeys):
+        """The tensordict keys ADSACLoss reads (all settable with ``set_keys``): its
+        inputs below and the keys every loss reads
+        (:class:`~torchrl_teleop.objectives.keyed.KeyedLoss._AcceptedKeys`).
 
         Keys marked *next* are read from ``"next"`` and given relative to it.
 
@@ -156,17 +158,6 @@ class ADSACLoss(InnerSACLoss):
             aux_input: the auxiliary state when the command acts: the true
                 state s_t (delay 0). Default ``"belief"``.
             next_aux_input: *next*, s_{t+1}. Default ``"belief"``.
-            action: the env's action key. Default ``"action"``; the command
-                that acted only when ``applied_action`` is switched off.
-            applied_action: *next*, the command that acted, u_t. Default
-                ``"applied_action"``; ``NO_KEY`` switches it off (``action`` acted).
-            reward: *next*. Default ``"reward"``.
-            done: *next*. Default ``"done"`` (declared, not read: only
-                ``terminated`` stops bootstrapping).
-            terminated: *next*. Default ``"terminated"``.
-            valid: *next*, bool mask of rows to train on. Default
-                ``"applied_valid"``; ``NO_KEY``: every row.
-            priority: where ``forward`` writes the per-row TD error. Default ``"td_error"``.
 
         ``None`` restores a key's default (as in torchrl), :data:`~torchrl_teleop.objectives.NO_KEY`
         switches ``applied_action`` or ``valid`` off (see
@@ -176,17 +167,10 @@ class ADSACLoss(InnerSACLoss):
         actor_input: NestedKey = ("next", "decision_augmented")
         aux_input: NestedKey = "belief"
         next_aux_input: NestedKey = "belief"
-        action: NestedKey = "action"
-        applied_action: NestedKey = "applied_action"
-        reward: NestedKey = "reward"
-        done: NestedKey = "done"
-        terminated: NestedKey = "terminated"
-        valid: NestedKey = "applied_valid"
-        priority: NestedKey = "td_error"
 
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
-    NEXT_KEYS = ("next_aux_input", "applied_action", "reward", "done", "terminated", "valid")
+    NEXT_KEYS = ("next_aux_input", *InnerSACLoss.NEXT_KEYS)
     READ_KEYS = ("actor_input", "aux_input", "next_aux_input", "acting", "reward", "terminated", "done", "valid")
     KEYS_HELP = "see docs/keys.md, docs/algorithms.md and set_keys()"
     out_keys = [

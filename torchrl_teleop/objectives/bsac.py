@@ -271,8 +271,10 @@ class BSACLoss(KeyedLoss):
     """
 
     @dataclass
-    class _AcceptedKeys:
-        """The tensordict keys BSACLoss reads (all settable with ``set_keys``).
+    class _AcceptedKeys(KeyedLoss._AcceptedKeys):
+        """The tensordict keys BSACLoss reads (all settable with ``set_keys``): its
+        inputs below and the keys every loss reads
+        (:class:`~torchrl_teleop.objectives.keyed.KeyedLoss._AcceptedKeys`).
 
         Keys marked *next* are read from the ``"next"`` sub-tensordict and
         given relative to it (a full path such as ``("next", "reward")``
@@ -285,20 +287,6 @@ class BSACLoss(KeyedLoss):
             next_actor_input: *next*, x_{j+1}. Default ``"decision_next_augmented"``.
             belief: the critic input b_j (privileged true state). Default ``"belief"``.
             next_belief: *next*, b_{j+1}. Default ``"belief"``.
-            action: the env's action key, the policy's own a_t. Default
-                ``"action"``; it is the command that acted only when
-                ``applied_action`` is switched off (Mapping, delay-free SAC).
-            applied_action: *next*, the command that acted, u_t. Default
-                ``"applied_action"``; ``NO_KEY`` switches it off (``action`` acted).
-            reward: *next*. Default ``"reward"``.
-            done: *next*. Default ``"done"``; declared for torchrl tooling, not
-                read: only ``terminated`` stops bootstrapping.
-            terminated: *next*. Default ``"terminated"``.
-            valid: *next*, bool mask of rows to train on. Default
-                ``"applied_valid"``; ``set_keys(valid=NO_KEY)`` means every row
-                is valid.
-            priority: where ``forward`` writes the per-row TD error. Default
-                ``"td_error"``.
             discount: the per-row discount of the bootstrap, gamma ** m, written by
                 :func:`~torchrl_teleop.objectives.nstep.n_step_rows` for n-step
                 targets (``set_keys(discount="discount")``). Default ``NO_KEY``: every
@@ -314,19 +302,12 @@ class BSACLoss(KeyedLoss):
         next_actor_input: NestedKey = "decision_next_augmented"
         belief: NestedKey = "belief"
         next_belief: NestedKey = "belief"
-        action: NestedKey = "action"
-        applied_action: NestedKey = "applied_action"
-        reward: NestedKey = "reward"
-        done: NestedKey = "done"
-        terminated: NestedKey = "terminated"
-        valid: NestedKey = "applied_valid"
-        priority: NestedKey = "td_error"
         discount: NestedKey = NO_KEY
 
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
     #: The keys read from the ``"next"`` sub-tensordict, given relative to it.
-    NEXT_KEYS = ("next_actor_input", "next_belief", "applied_action", "reward", "done", "terminated", "valid")
+    NEXT_KEYS = ("next_actor_input", "next_belief", *KeyedLoss.NEXT_KEYS)
     OPTIONAL_KEYS = ("applied_action", "valid", "discount")
     READ_KEYS = ("actor_input", "next_actor_input", "belief", "next_belief", "acting", "reward", "done", "terminated",
                  "valid", "discount")

@@ -38,7 +38,7 @@ Example:
 from __future__ import annotations
 
 import warnings
-from dataclasses import fields
+from dataclasses import dataclass, fields
 
 import torch
 from tensordict import TensorDictBase
@@ -107,12 +107,14 @@ def check_actor(name: str, actor) -> NestedKey:
 class KeyedLoss(LossModule):
     """A torchrl ``LossModule`` with the library's key handling (the base of BSACLoss, ADSACLoss, VDPOLoss).
 
-    A subclass declares its keys in an ``_AcceptedKeys`` dataclass (with
-    ``default_keys = _AcceptedKeys``) and sets:
+    The keys every loss reads (the command that acted, reward, done, terminated,
+    the validity mask, where the TD error goes) are :class:`KeyedLoss._AcceptedKeys`;
+    a subclass adds its inputs in an ``_AcceptedKeys`` dataclass derived from it
+    (with ``default_keys = _AcceptedKeys``) and sets:
 
     - ``NEXT_KEYS``: the names of the keys read from ``"next"``, given relative to
-      it (a full path such as ``("next", "reward")`` raises a ValueError that says
-      what to pass);
+      it (``KeyedLoss.NEXT_KEYS`` plus the loss's own next-step inputs; a full path
+      such as ``("next", "reward")`` raises a ValueError that says what to pass);
     - ``OPTIONAL_KEYS``: the names that :data:`NO_KEY` may switch off;
     - ``READ_KEYS``: the names whose full paths :attr:`in_keys` lists, in order
       (``"acting"``: the command that acted, ``applied_action`` or else ``action``;
@@ -126,7 +128,48 @@ class KeyedLoss(LossModule):
     defaults as for every other key.
     """
 
-    NEXT_KEYS: tuple[str, ...] = ()
+    @dataclass
+    class _AcceptedKeys:
+        """The tensordict keys every loss of the library reads (all settable with ``set_keys``);
+        a loss's own ``_AcceptedKeys`` subclasses this one and adds its inputs.
+
+        Keys marked *next* are read from the ``"next"`` sub-tensordict and given
+        relative to it (a full path such as ``("next", "reward")`` raises a
+        ValueError that says what to pass).
+
+        Attributes:
+            action: the env's action key, the policy's own a_t. Default
+                ``"action"``; it is the command that acted only when
+                ``applied_action`` is switched off (Mapping, delay-free SAC).
+            applied_action: *next*, the command that acted, u_t (ActionDelay's).
+                Default ``"applied_action"``; ``NO_KEY`` switches it off
+                (``action`` acted).
+            reward: *next*. Default ``"reward"``.
+            done: *next*. Default ``"done"``; declared for torchrl tooling, not
+                read: only ``terminated`` stops bootstrapping.
+            terminated: *next*. Default ``"terminated"``.
+            valid: *next*, bool mask of rows to train on. Default
+                ``"applied_valid"``; ``NO_KEY``: every row is valid.
+            priority: where ``forward`` writes the per-row TD error. Default
+                ``"td_error"``.
+
+        ``None`` restores a key's default, as in torchrl; :data:`NO_KEY` switches
+        an optional key off (``set_keys(valid=None)`` and
+        ``set_keys(applied_action=None)`` still do, with a DeprecationWarning).
+        """
+
+        action: NestedKey = "action"
+        applied_action: NestedKey = "applied_action"
+        reward: NestedKey = "reward"
+        done: NestedKey = "done"
+        terminated: NestedKey = "terminated"
+        valid: NestedKey = "applied_valid"
+        priority: NestedKey = "td_error"
+
+    default_keys = _AcceptedKeys
+    tensor_keys: _AcceptedKeys
+    #: The shared keys read from ``"next"``; a loss adds its own next-step inputs.
+    NEXT_KEYS: tuple[str, ...] = ("applied_action", "reward", "done", "terminated", "valid")
     OPTIONAL_KEYS: tuple[str, ...] = ("applied_action", "valid")
     READ_KEYS: tuple[str, ...] = ()
     KEYS_HELP: str = "see docs/keys.md and set_keys()"

@@ -180,8 +180,10 @@ class VDPOLoss(InnerSACLoss):
     """
 
     @dataclass
-    class _AcceptedKeys:
-        """The tensordict keys VDPOLoss reads (all settable with ``set_keys``).
+    class _AcceptedKeys(InnerSACLoss._AcceptedKeys):
+        """The tensordict keys VDPOLoss reads (all settable with ``set_keys``): its
+        inputs below and the keys every loss reads
+        (:class:`~torchrl_teleop.objectives.keyed.KeyedLoss._AcceptedKeys`).
 
         Keys marked *next* are read from ``"next"`` and given relative to it.
 
@@ -192,16 +194,6 @@ class VDPOLoss(InnerSACLoss):
             belief: the true state s_t when the command acts: the reference's
                 input and the belief regression target. Default ``"belief"``.
             next_belief: *next*, s_{t+1}. Default ``"belief"``.
-            action: the env's action key. Default ``"action"``; the command
-                that acted only when ``applied_action`` is switched off.
-            applied_action: *next*, u_t. Default ``"applied_action"``; ``NO_KEY`` switches it
-                off (``action`` acted).
-            reward: *next*. Default ``"reward"``.
-            done: *next*. Default ``"done"`` (declared, not read).
-            terminated: *next*. Default ``"terminated"``.
-            valid: *next*, bool mask of rows to train on. Default
-                ``"applied_valid"``; ``NO_KEY``: every row.
-            priority: where ``forward`` writes the per-row TD error. Default ``"td_error"``.
             discount: the per-row discount of the reference critic's bootstrap, gamma ** m,
                 written by :meth:`VDPOLoss.n_step_rows` for n-step targets
                 (``set_keys(discount="discount")``). Default ``NO_KEY``: every row's is ``gamma``.
@@ -214,18 +206,11 @@ class VDPOLoss(InnerSACLoss):
         actor_input: NestedKey = ("next", "decision_augmented")
         belief: NestedKey = "belief"
         next_belief: NestedKey = "belief"
-        action: NestedKey = "action"
-        applied_action: NestedKey = "applied_action"
-        reward: NestedKey = "reward"
-        done: NestedKey = "done"
-        terminated: NestedKey = "terminated"
-        valid: NestedKey = "applied_valid"
-        priority: NestedKey = "td_error"
         discount: NestedKey = NO_KEY
 
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
-    NEXT_KEYS = ("next_belief", "applied_action", "reward", "done", "terminated", "valid")
+    NEXT_KEYS = ("next_belief", *InnerSACLoss.NEXT_KEYS)
     OPTIONAL_KEYS = ("applied_action", "valid", "discount")
     READ_KEYS = ("actor_input", "belief", "next_belief", "acting", "reward", "terminated", "discount", "done", "valid")
     KEYS_HELP = "see docs/keys.md, docs/algorithms.md and set_keys()"
