@@ -52,26 +52,16 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 import torch
-from tensordict.nn import TensorDictModuleBase
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from evaluate_robustness import scenarios as robustness_scenarios  # noqa: E402
-from torchrl_teleop.files import git_commit  # noqa: E402
+from torchrl_teleop.env_factory import DelayConfig
+from torchrl_teleop.evaluation import Timed, evaluate
+from torchrl_teleop.files import atomic_write_bytes, atomic_write_json, figure_png, git_commit
+from torchrl_teleop.modules.controllers import CLASSICAL_CONTROLLERS, classical_controller
+from torchrl_teleop.policies import load_policy
+from torchrl_teleop.scenarios import HELD_OUT_SEED, scenario
+from torchrl_teleop.trainers.run_folder import EVAL_FILE
+from torchrl_teleop.transforms.fault_suite import robustness_scenarios
 
-from torchrl_teleop.modules.controllers import (  # noqa: E402
-    DelayedJacobianController,
-    JacobianLaw,
-    PredictiveController,
-    PredictiveMPC,
-    RobotModel,
-)
-from torchrl_teleop.env_factory import DelayConfig  # noqa: E402
-from torchrl_teleop.evaluation import evaluate  # noqa: E402
-from torchrl_teleop.files import atomic_write_bytes, atomic_write_json, figure_png  # noqa: E402
-from torchrl_teleop.policies import load_policy  # noqa: E402
-from torchrl_teleop.scenarios import scenario  # noqa: E402
-
-CONTROLLERS = ("jacobian", "predictive", "mpc")
 NAMES = {"jacobian": "generalized Jacobian on the late state", "predictive": "predictive (model copy)",
          "mpc": "predictive + 5-step MPC", "bsac": "BSAC (c-6 policy)"}
 #: Tables III-X of the robustness suite (the obstacle task and the split sweep are not among them).
@@ -92,38 +82,6 @@ REDUCED_CASES = {
 def fig5_scenarios() -> dict[str, DelayConfig]:
     """c-d: constant d, d_o = d_a = d/2; r-d: d_a = d/2, d_o = d/2 + U{0..d/2}."""
     return {name: scenario(name) for kind in "cr" for name in (f"{kind}-{d}" for d in (2, 4, 6, 8))}
-
-
-def make_controller(name: str, delay: DelayConfig, gains: dict):
-    law = JacobianLaw(**gains)
-    model = RobotModel()  # the nominal robot: 60 kg base, intact joints
-    if name == "jacobian":
-        return DelayedJacobianController(model=model, law=law)
-    if name == "predictive":
-        return PredictiveController(delay, model=model, law=law)
-    if name == "mpc":
-        return PredictiveMPC(delay, model=model, law=law, horizon=5, gain_scales=(0.5, 1.0, 2.0))
-    raise ValueError(f"controller={name!r} is not supported; allowed values: {list(CONTROLLERS)}")
-
-
-class Timed(TensorDictModuleBase):
-    """Wraps a policy and accumulates its wall time and the decisions it took."""
-
-    def __init__(self, policy):
-        super().__init__()
-        self.policy = policy
-        self.in_keys, self.out_keys = policy.in_keys, policy.out_keys
-        self.seconds, self.decisions = 0.0, 0
-
-    def forward(self, td):
-        t0 = time.perf_counter()
-        out = self.policy(td)
-        self.seconds += time.perf_counter() - t0
-        self.decisions += max(1, td.batch_size.numel())
-        return out
-
-    def us_per_decision(self) -> float:
-        return 1e6 * self.seconds / max(1, self.decisions)
 
 
 def parse_grid(text: str) -> list[dict]:
@@ -150,8 +108,8 @@ def write_csv(path, rows, columns):
 # ================================================================ tune
 def tune(args, command):
     seeds = [int(s) for s in args.seeds.split(",")]
-    if 31337 in seeds:
-        raise SystemExit("--seeds must not contain the held-out evaluation seed 31337")
+    if HELD_OUT_SEED in seeds:
+        raise SystemExit(f"--seeds must not contain the held-out evaluation seed {HELD_OUT_SEED}")
     grid = parse_grid(args.grid)
     scen = fig5_scenarios()
     wanted = [c.strip() for c in args.controllers.split(",")]
@@ -168,7 +126,7 @@ def tune(args, command):
             succ, steps = [], []
             for label, delay in scen.items():
                 for s in seeds:
-                    r = evaluate(make_controller(name, delay, gains), delay, "bsac", episodes=args.episodes_per_seed, seed=s)
+                    r = evaluate(classical_controller(name, delay, gains), delay, "bsac", episodes=args.episodes_per_seed, seed=s)
                     succ.append(r["success_rate"])
                     steps.append(r["steps_mean"])
             row = {"controller": name, **gains, "success_rate": round(sum(succ) / len(succ), 4),
@@ -207,7 +165,7 @@ def to_markdown(rows, header):
           "(the same initial states and targets for every controller)", "",
           "Each cell: success rate / mean steps (a failed episode counts 250 steps). The controllers' model is the "
           "nominal robot (60 kg base, intact joints) everywhere.", ""]
-    ctrls = [c for c in (*CONTROLLERS, "bsac") if any(r["controller"] == c for r in rows)]
+    ctrls = [c for c in (*CLASSICAL_CONTROLLERS, "bsac") if any(r["controller"] == c for r in rows)]
     for group, title in (("fig5", "Fig. 5 scenarios (c-d: d_o = d_a = d/2; r-d: d_o = d/2 + U{0..d/2})"),
                          ("robustness", "Robustness cases of Tables III-X at constant delay 6 (d_o = d_a = 3)")):
         grows = [r for r in rows if r["group"] == group]
@@ -217,7 +175,7 @@ def to_markdown(rows, header):
         cases = list(dict.fromkeys(r["case"] for r in grows))
         ref = group == "robustness"
         head = "| case | " + " | ".join(NAMES[c] for c in ctrls) + (" | BSAC, results/robustness (seed 0) |" if ref else
-                                                                     " | BSAC, committed (seed 31337) |")
+                                                                     f" | BSAC, committed (seed {HELD_OUT_SEED}) |")
         L += [head, "| --- " * (len(ctrls) + 2) + "|"]
         for case in cases:
             cells = []
@@ -254,7 +212,7 @@ def to_png(rows, title):
     for col, g in enumerate(groups):
         grows = [r for r in rows if r["group"] == g]
         cases = list(dict.fromkeys(r["case"] for r in grows))
-        ctrls = [c for c in (*CONTROLLERS, "bsac") if any(r["controller"] == c for r in grows)]
+        ctrls = [c for c in (*CLASSICAL_CONTROLLERS, "bsac") if any(r["controller"] == c for r in grows)]
         w = 0.8 / (len(ctrls) + (g == "fig5"))
         for row_i, (metric, ref_i, ylabel) in enumerate((("success_rate", "bsac_ref_success", "success rate"),
                                                          ("steps_mean", "bsac_ref_steps", "mean steps (failure = 250)"))):
@@ -267,7 +225,7 @@ def to_png(rows, title):
             first = [next(r for r in grows if r["case"] == case) for case in cases]
             refs = [(i, r[ref_i]) for i, r in enumerate(first) if r.get(ref_i) not in (None, "")]
             if refs:
-                lab = "BSAC, committed (seed 31337)" if g == "fig5" else "BSAC, results/robustness (seed 0)"
+                lab = f"BSAC, committed (seed {HELD_OUT_SEED})" if g == "fig5" else "BSAC, results/robustness (seed 0)"
                 ax.plot([i for i, _ in refs], [float(v) for _, v in refs], "k_", markersize=14, mew=2, label=lab)
             ax.set_xticks(range(len(cases)), cases if row_i == 1 else [""] * len(cases),
                           rotation=0 if g == "fig5" else 60, ha="center" if g == "fig5" else "right", fontsize=7)
@@ -314,7 +272,7 @@ def merge(args):
     taken = [r for r in read_rows(src / "classical.csv") if args.replace or key(r) not in rows]
     rows.update({key(r): r for r in taken})
     rows = list(rows.values())
-    order, ctrl = case_order(), {c: i for i, c in enumerate((*CONTROLLERS, "bsac"))}
+    order, ctrl = case_order(), {c: i for i, c in enumerate((*CLASSICAL_CONTROLLERS, "bsac"))}
     order.update({s: i for i, s in enumerate(fig5_scenarios())})
     rows = sorted(rows, key=lambda r: (r["group"] != "fig5", order.get(r["case"], 1e9), ctrl[r["controller"]]))
     for r in rows:
@@ -341,7 +299,7 @@ def committed_bsac():
     fig5, rob = {}, {}
     root = Path("results/grid")
     for scen in fig5_scenarios():
-        f = root / scen / "bsac-s0" / "eval.json"
+        f = root / scen / "bsac-s0" / EVAL_FILE
         if f.exists():
             e = json.loads(f.read_text())
             fig5[scen] = (e["success_rate"], e["steps_mean"], e.get("seed"))
@@ -357,8 +315,8 @@ def run_evaluate(args, command):
     gains = tuning["gains"]
     wanted = [c.strip() for c in args.controllers.split(",") if c.strip()]
     for c in wanted:
-        if c not in CONTROLLERS:
-            raise SystemExit(f"--controllers: {c!r}; allowed values: {list(CONTROLLERS)}")
+        if c not in CLASSICAL_CONTROLLERS:
+            raise SystemExit(f"--controllers: {c!r}; allowed values: {list(CLASSICAL_CONTROLLERS)}")
     groups = [g.strip() for g in args.groups.split(",")]
     for g in groups:
         if g not in ("fig5", "robustness"):
@@ -393,7 +351,7 @@ def run_evaluate(args, command):
         for label, delay in fig5_scenarios().items():
             ref = bsac_fig5.get(label)
             for c in wanted:
-                run("fig5", label, c, make_controller(c, delay, gains[c]), delay, {}, ref and ref[:2])
+                run("fig5", label, c, classical_controller(c, delay, gains[c]), delay, {}, ref and ref[:2])
     if "robustness" in groups:
         delay = DelayConfig(delay=6)
         scen = robustness_scenarios(delay, [delay.obs_delay])
@@ -415,7 +373,7 @@ def run_evaluate(args, command):
                 ref = bsac_rob.get((sname, case.label))
                 ctrls = [c for c in wanted if c != "mpc" or case.nominal]
                 for c in ctrls:
-                    run("robustness", label, c, make_controller(c, delay, gains[c]), delay, case.build(delay), ref)
+                    run("robustness", label, c, classical_controller(c, delay, gains[c]), delay, case.build(delay), ref)
                 if bsac_actor is not None:
                     run("robustness", label, "bsac", bsac_actor, delay, case.build(delay), ref)
     atomic_write_bytes(out / "classical.png", to_png(rows, f"{args.episodes} episodes per case, seed {args.seed}; "
@@ -434,7 +392,7 @@ def main(argv=None):
     t.add_argument("--controllers", default="jacobian,predictive", help='controllers to tune, comma-separated')
     t.add_argument("--out", default="runs/classical", help="the result folder (default runs/classical; name results/classical for the committed one)")
     e = sub.add_parser("evaluate", help="held-out evaluation")
-    e.add_argument("--seed", type=int, default=31337, help="the episodes' seed (held out: 31337)")
+    e.add_argument("--seed", type=int, default=HELD_OUT_SEED, help=f"the episodes' seed (held out: {HELD_OUT_SEED})")
     e.add_argument("--episodes", type=int, default=100, help='episodes per case and controller')
     e.add_argument("--gains", default="results/classical/tuning.json", help="tuning.json written by the tune stage")
     e.add_argument("--controllers", default="jacobian,predictive,mpc", help='controllers to evaluate, comma-separated (jacobian, predictive, mpc)')
@@ -446,7 +404,7 @@ def main(argv=None):
     e.add_argument("--out", default="runs/classical", help="the result folder (default runs/classical; name results/classical for the committed one)")
     pl = sub.add_parser("plot", help="redraw classical.png from classical.csv")
     pl.add_argument("--out", default="runs/classical", help="the result folder (default runs/classical; name results/classical for the committed one)")
-    pl.add_argument("--title", default="100 episodes per case, seed 31337; gains from tuning.json", help="the figure's title")
+    pl.add_argument("--title", default=f"100 episodes per case, seed {HELD_OUT_SEED}; gains from tuning.json", help="the figure's title")
     mg = sub.add_parser("merge", help="add the rows another evaluate run wrote (--from) to --out, in table order")
     mg.add_argument("--from", required=True, help="the other run's output folder")
     mg.add_argument("--out", default="runs/classical", help="the result folder (default runs/classical; name results/classical for the committed one)")

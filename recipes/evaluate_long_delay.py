@@ -54,21 +54,16 @@ from typing import Callable, Optional
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from evaluate_classical import Timed, make_controller  # noqa: E402
-from plot_run import read_run  # noqa: E402
-from torchrl_teleop.trainers.run_folder import cell_name  # noqa: E402
-from torchrl_teleop.files import git_commit, repo_relative  # noqa: E402
-
-from torchrl_teleop.algorithms import deployed_as  # noqa: E402
-from torchrl_teleop.modules.controllers import PredictiveController, RobotModel  # noqa: E402
-from torchrl_teleop.envs import ActuatorGain, BaseMass, JointFriction  # noqa: E402
-from torchrl_teleop.env_factory import DelayConfig  # noqa: E402
-from torchrl_teleop.evaluation import evaluate  # noqa: E402
-from torchrl_teleop.files import atomic_write_bytes, figure_png  # noqa: E402
-from torchrl_teleop.policies import load_policy  # noqa: E402
-from torchrl_teleop.scenarios import scenario  # noqa: E402
-from torchrl_teleop.transforms import PacketLoss, PeriodicJointFailure  # noqa: E402
+from torchrl_teleop.algorithms import deployed_as
+from torchrl_teleop.env_factory import DelayConfig
+from torchrl_teleop.envs import ActuatorGain, BaseMass, JointFriction
+from torchrl_teleop.evaluation import Timed, evaluate
+from torchrl_teleop.files import atomic_write_bytes, figure_png, git_commit, repo_relative
+from torchrl_teleop.modules.controllers import PredictiveController, RobotModel, classical_controller
+from torchrl_teleop.policies import load_policy
+from torchrl_teleop.scenarios import HELD_OUT_SEED, scenario
+from torchrl_teleop.trainers.run_folder import EVAL_FILE, METRICS_FILE, POLICY_FILE, cell_name, read_run
+from torchrl_teleop.transforms import PacketLoss, PeriodicJointFailure
 
 #: ``none`` (no delay: the delay-free SAC ceiling) and the long links, shortest first.
 SCENARIOS = {"none": DelayConfig(0), **{name: scenario(name) for name in ("c-16", "c-32", "r-32", "c-64")}}
@@ -115,7 +110,7 @@ def finished_cells(root: Path, scenario: str) -> list[tuple[str, int, Path]]:
     out = []
     for cell in sorted((root / scenario).glob("*-s*")):
         name = cell_name(cell)
-        if name and (cell / "eval.json").is_file():
+        if name and (cell / EVAL_FILE).is_file():
             out.append((*name, cell))
     return out
 
@@ -126,7 +121,7 @@ def learned_policies(root: Path, scenario: str) -> list[tuple[str, int, Path]]:
     cells = finished_cells(root, scenario)
     if scenario != CEILING[0]:
         cells += [c for c in finished_cells(root, CEILING[0]) if c[0] == CEILING[1]]
-    return [(alg, seed, cell / "policy.pt") for alg, seed, cell in cells if (cell / "policy.pt").is_file()]
+    return [(alg, seed, cell / POLICY_FILE) for alg, seed, cell in cells if (cell / POLICY_FILE).is_file()]
 
 
 def read_rows(path: Path) -> list[dict]:
@@ -209,9 +204,9 @@ def run_evaluate(args, command: str) -> list[dict]:
                 if source == "classical":
                     if name == "oracle":
                         policy = PredictiveController(delay, model=case.true_model(),
-                                                      law=make_controller("predictive", delay, gains["predictive"]).law)
+                                                      law=classical_controller("predictive", delay, gains["predictive"]).law)
                     else:
-                        policy = make_controller(name, delay, gains[name])
+                        policy = classical_controller(name, delay, gains[name])
                     pmeta = None
                 else:
                     policy, pmeta = load_policy(source)
@@ -447,7 +442,7 @@ def learning_curves(root: Path) -> dict[tuple[str, str], list[tuple[int, list[tu
     out: dict = {}
     for scen in SCENARIOS:
         for alg, seed, cell in finished_cells(root, scen):
-            if not (cell / "metrics.csv").is_file():
+            if not (cell / METRICS_FILE).is_file():
                 continue
             run = read_run(cell)
             curve = [(f, s) for f, s in zip(run["frames"], run.get("eval_success", [])) if s == s]  # NaN: no eval
@@ -598,7 +593,7 @@ def main(argv=None):
                    help="comma-separated: jacobian, predictive, oracle, and 'learned' (every policy found) or "
                         "algorithm names (bsac, sacas, ...)")
     e.add_argument("--episodes", type=int, default=100, help="episodes per cell (default 100)")
-    e.add_argument("--seed", type=int, default=31337, help="the held-out evaluation seed (default 31337)")
+    e.add_argument("--seed", type=int, default=HELD_OUT_SEED, help=f"the held-out evaluation seed (default {HELD_OUT_SEED})")
     e.add_argument("--gains", default="results/classical/tuning.json", help="the controllers' tuned gains")
     e.add_argument("--policies", default="results/long_delay", help="the long-delay grid's root (learned policies)")
     e.add_argument("--out", default="runs/long_delay_eval", help="where evaluation.csv goes (default runs/long_delay_eval)")

@@ -8,7 +8,8 @@
 Every case is ``--episodes`` seeded trials simulated as one batch of robots
 (``experiment.evaluate``), with the delay configuration the policy was trained
 under (its file says which) and the faults of the case composed around the
-delay transforms (``torchrl_teleop.transforms.faults``). All cases use the same
+delay transforms (``torchrl_teleop.transforms.faults``; the cases are
+``torchrl_teleop.transforms.fault_suite``). All cases use the same
 ``--seed``, so they start from the same initial states and targets (common
 random numbers: differences between cases come from the faults). A case whose
 configuration is the nominal one (60 kg, no noise, the trained split) is run
@@ -40,167 +41,19 @@ import math
 import shlex
 import sys
 import time
-from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Callable
 
 import torch
 from tqdm import tqdm
 
-from torchrl_teleop.envs import OBSTACLE_LAYOUTS, BaseMass, BaseMassDecay
+from torchrl_teleop._paper import ROBUSTNESS as PAPER
 from torchrl_teleop.env_factory import DelayConfig
 from torchrl_teleop.evaluation import evaluate
-from torchrl_teleop.files import atomic_write_bytes, figure_png
+from torchrl_teleop.files import atomic_write_bytes, figure_png, git_commit
 from torchrl_teleop.policies import load_policy
-from torchrl_teleop.transforms import (
-    ActionNoise,
-    CommInterruption,
-    ObservationNoise,
-    PacketLoss,
-    PeriodicJointFailure,
-    RandomJointFailure,
-)
-
-from torchrl_teleop.files import git_commit  # noqa: E402
-
-# ================================================================ the paper's numbers
-#: Tables III-X of the paper, typed from the text: parameter label -> (success rate,
-#: average steps "mean±std" or None where the table gives none). All with BSAC
-#: trained under a constant delay of 6 and transferred directly.
-PAPER = {
-    "III": {"60": (0.95, None), "30": (0.75, None), "45": (0.89, None), "75": (0.92, None), "90": (0.94, None)},
-    "IV": {
-        "joint 1, T1=5": (0.94, "120.48±39.66"),
-        "joint 1, T1=10": (0.75, "147.49±64.63"),
-        "joint 1, T1=15": (0.65, "166.25±67.55"),
-        "joint 2, T1=5": (0.95, "129.9±35.76"),
-        "joint 2, T1=10": (0.89, "168.36±47.44"),
-        "joint 2, T1=15": (0.45, "212.08±55.14"),
-        "joint 3, T1=5": (1.0, "121.48±22.6"),
-        "joint 3, T1=10": (0.97, "131.92±33.23"),
-        "joint 3, T1=15": (0.98, "139.46±30.19"),
-        "joints 1,2,3, T1=5": (0.98, "141.34±30.22"),
-        "joints 1,2,3, T1=10": (0.91, "181.53±41.19"),
-        "joints 1,2,3, T1=15": (0.18, "247.31±15.97"),
-    },
-    "V": {"0.2": (0.94, "135.53±39.16"), "0.5": (0.88, "188.05±42.38"), "0.8": (0.08, "249.36±14.83")},
-    "VI": {
-        "0": (0.95, "126.89±37.4"),
-        "0.005": (0.91, "129.37±47.09"),
-        "0.01": (0.88, "136.14±53.59"),
-        "0.015": (0.84, "153.16±54.64"),
-        "0.02": (0.68, "171.15±63.61"),
-        "0.025": (0.62, "178.18±68.43"),
-    },
-    "VII": {"0.2": (0.94, "129.07±33.79"), "0.5": (0.92, "136.71±34.49"), "0.8": (0.87, "143.98±51.21"),
-            "1.0": (0.0, "250.0±0.0")},
-    "VIII": {"5": (0.94, "128.17±39.96"), "10": (0.89, "146.46±47.73"), "15": (0.81, "162.48±54.06"),
-             "20": (0.0, "250.0±0.0")},
-    "IX": {
-        "0": (0.95, "126.89±37.4"),
-        "0.1": (0.94, "127.42±34.9"),
-        "0.2": (0.91, "130.01±38.71"),
-        "0.3": (0.91, "137.61±34.37"),
-        "0.4": (0.88, "148.61±38.76"),
-        "0.5": (0.85, "160.11±39.49"),
-    },
-    "X": {"2": (0.95, "125.39±38.43"), "4": (0.92, "135.47±37.21"), "6": (0.91, "147.03±41.76")},
-}
-
-
-# ================================================================ the scenarios
-@dataclass
-class Case:
-    """One evaluation: a parameter value of a scenario and how to build its faults."""
-
-    label: str
-    value: float | str
-    build: Callable[[DelayConfig], dict]  # -> evaluate() keyword arguments (fresh transforms)
-    nominal: bool = False  # the nominal configuration (shared between tables)
-
-
-@dataclass
-class Scenario:
-    name: str
-    table: str  # "III".."X", or the figure it relates to
-    title: str
-    param: str  # what the parameter is, with its unit
-    cases: list[Case] = field(default_factory=list)
-    note: str = ""
-
-
-def _nominal(delay):
-    return {}
-
-
-def scenarios(delay: DelayConfig, obs_delays: list[int]) -> dict[str, Scenario]:
-    """Every scenario of the suite, in the paper's order."""
-    out = {}
-
-    s = Scenario("base_mass", "III", "Varying mass of the base", "base mass (kg), inertia scaled alike")
-    for m in (30, 45, 60, 75, 90):
-        s.cases.append(Case(str(m), m, (lambda d, m=m: {"transforms_before": [BaseMass(float(m))]}), nominal=m == 60))
-    out[s.name] = s
-
-    s = Scenario("periodic_joint_failure", "IV", "Periodic joint failure (zero torque T1 of every T0 = 20 steps)",
-                 "faulty joint(s), T1 (steps)")
-    for joints, name in (([0], "joint 1"), ([1], "joint 2"), ([2], "joint 3"), (None, "joints 1,2,3")):
-        for t1 in (5, 10, 15):
-            s.cases.append(Case(f"{name}, T1={t1}", t1, (
-                lambda d, j=joints, t1=t1: {"transforms_before": [PeriodicJointFailure(t1, period=20, joints=j)]})))
-    out[s.name] = s
-
-    s = Scenario("random_joint_failure", "V", "Random joint failure (each joint fails with probability q per step)", "q")
-    for q in (0.2, 0.5, 0.8):
-        s.cases.append(Case(str(q), q, (lambda d, q=q: {"transforms_before": [RandomJointFailure(q)]})))
-    out[s.name] = s
-
-    s = Scenario("observation_noise", "VI", "Noisy observed data (Gaussian N(0, delta^2) on the telemetry, robot side)",
-                 "delta")
-    for dl in (0, 0.005, 0.01, 0.015, 0.02, 0.025):
-        s.cases.append(Case(str(dl), dl, (lambda d, dl=dl: {"transforms_before": [ObservationNoise(dl)]}), nominal=dl == 0))
-    out[s.name] = s
-
-    s = Scenario("packet_loss", "VII", "Packet loss on the downlink (the agent holds the last observation)", "p")
-    for p in (0.2, 0.5, 0.8, 1.0):
-        s.cases.append(Case(str(p), p, (lambda d, p=p: {"transforms_after": [PacketLoss(p)]})))
-    out[s.name] = s
-
-    s = Scenario("interruption", "VIII", "Communication interruptions (downlink blackout T1 of every T0 = 20 steps)",
-                 "T1 (steps)")
-    for t1 in (5, 10, 15, 20):
-        s.cases.append(Case(str(t1), t1, (lambda d, t1=t1: {"transforms_after": [CommInterruption(t1, period=20)]})))
-    out[s.name] = s
-
-    s = Scenario("action_noise", "IX", "Noisy action data (Gaussian N(0, delta^2) on the executed torque, clipped)",
-                 "delta (N m)")
-    for dl in (0, 0.1, 0.2, 0.3, 0.4, 0.5):
-        s.cases.append(Case(str(dl), dl, (lambda d, dl=dl: {"transforms_before": [ActionNoise(dl)]}), nominal=dl == 0))
-    out[s.name] = s
-
-    s = Scenario("mass_decay", "X", "Gradual base mass reduction (m % of the current mass every 10 steps)", "m (%)")
-    for m in (2, 4, 6):
-        s.cases.append(Case(str(m), m, (lambda d, m=m: {"transforms_before": [BaseMassDecay(float(m), every=10)]})))
-    out[s.name] = s
-
-    s = Scenario("obstacles", "Fig. 9", "Obstacle task, direct transfer (two spheres near the target)", "layout",
-                 note="Fig. 9 shows the direct transfer failing; the paper gives no number. Retraining with the "
-                      "collision penalty (Fig. 10) is a training run, not an evaluation.")
-    for layout in OBSTACLE_LAYOUTS:
-        s.cases.append(Case(layout, layout, (lambda d, layout=layout: {"env_kwargs": {"obstacles": layout}})))
-    out[s.name] = s
-
-    s = Scenario("obs_delay", "Fig. 7 (related)",
-                 f"Evaluation of the policy trained with d_o={delay.obs_delay} under other splits d_o + d_a = {delay.delay}",
-                 "d_o (steps)",
-                 note=f"Not Fig. 7: Fig. 7 trains one policy per split (returns ~75 for every d_o); this evaluates the "
-                      f"single policy trained with d_o={delay.obs_delay}, d_a={delay.action_delay} under each split.")
-    for do in obs_delays:
-        s.cases.append(Case(str(do), do, (lambda d, do=do: {"delay": DelayConfig(**{**vars(d), "obs_delay": do})}),
-                            nominal=do == delay.obs_delay))
-    out[s.name] = s
-    return out
+from torchrl_teleop.transforms.fault_suite import FaultScenario as Scenario
+from torchrl_teleop.transforms.fault_suite import robustness_scenarios as scenarios
 
 
 # ================================================================ helpers

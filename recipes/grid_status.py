@@ -22,61 +22,13 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from omegaconf import OmegaConf
+from torchrl_teleop.trainers.config import grid_config
+from torchrl_teleop.trainers.run_folder import (CONFIG_FILE, EVAL_FILE, METRICS_FILE, POLICY_FILE, TRAIN_METRICS_FILE,
+                                                cell_name, folder_state, read_json)
 
-
-# the recipes' own modules (run_folder, train_config, utils) sit beside this file
-from torchrl_teleop.trainers.run_folder import cell_name, folder_state, read_json
-from torchrl_teleop.trainers.config import fault_label
-
-from torchrl_teleop.scenarios import link_name
-
-RECIPES = Path(__file__).resolve().parent
 # a finished cell's files to commit; the final policy of every algorithm, since the long-delay
 # study evaluates each learned policy of its grid under every mismatch case (SACAS's included)
-COMMIT_FILES = ("config.yaml", "metrics.csv", "train_metrics.csv", "eval.json", "policy.pt")
-
-
-def grid_config(grid: str = "fig5") -> dict:
-    """The cells of a grid config (``recipes/grid/<grid>.yaml``, or a path to one): seeds,
-    scenarios, algorithms (``sac`` apart: delay-free, one cell per seed), the budget, the
-    root of its cells and the launcher's trainings side by side."""
-    path = Path(grid) if str(grid).endswith((".yaml", ".yml")) else RECIPES / "grid" / f"{grid}.yaml"
-    if not path.is_file():
-        names = sorted(p.stem for p in (RECIPES / "grid").glob("*.yaml"))
-        raise SystemExit(f"--grid {grid}: no grid config at {path}; allowed values: {names} or a path to a .yaml")
-    cfg = OmegaConf.load(path)
-    params = OmegaConf.select(cfg, "hydra.sweeper.params") or {}
-
-    def listed(key, default):
-        v = params.get(key)
-        return default if v is None else [x.strip() for x in str(v).split(",") if x.strip()]
-
-    algorithms = listed("algorithm", ["bsac"])
-    # a domain-randomised grid's run folders are <algorithm>-dr[f]-s<seed> (train_config.run_dir)
-    suffix = fault_label(bool(OmegaConf.select(cfg, "env.randomize_faults")),
-                         bool(OmegaConf.select(cfg, "env.randomize_friction")))
-    algorithms = [f"{a}{suffix}" for a in algorithms]
-    launcher = OmegaConf.load(RECIPES / "hydra" / "launcher" / "local.yaml")
-    total = int(OmegaConf.select(cfg, "collector.total_frames") or 100_000)
-    if params.get("delay") is not None:
-        scenarios = listed("delay", ["c-6"])
-    else:  # one link, set in the grid's delay section (the bpql grid: d9-o5-jo0-ja0)
-        d = OmegaConf.select(cfg, "delay") or {}
-        scenarios = [link_name(int(d.get("total", 6)), d.get("obs"), int(d.get("obs_jitter", 0)),
-                               int(d.get("action_jitter", 0)), d.get("initial", "zeros"))]
-    # a swept config group of tasks (+grid/bpql: inverted_pendulum,half_cheetah): each task is a
-    # folder level of its own (train_config.env_dir), <root>/<env id>/<scenario>/...; the budget
-    # is the largest task's
-    for key in [k for k in params if str(k).startswith("+grid/")]:
-        tasks = [OmegaConf.load(RECIPES / "grid" / str(key)[len("+grid/"):] / f"{t}.yaml") for t in listed(key, [])]
-        scenarios = [f"{OmegaConf.select(t, 'env.id')}/{sc}" for t in tasks for sc in scenarios]
-        total = max([total, *(int(OmegaConf.select(t, "collector.total_frames") or 0) for t in tasks)])
-    return {"name": path.stem, "path": path, "seeds": [int(x) for x in listed("seed", ["0"])],
-            "scenarios": scenarios, "algorithms": [a for a in algorithms if a != "sac"],
-            "sac": "sac" in algorithms, "total_frames": total,
-            "root": str(OmegaConf.select(cfg, "run.root") or "runs"),
-            "parallel": int(OmegaConf.select(cfg, "hydra.launcher.n_jobs") or launcher.get("n_jobs", 1))}
+COMMIT_FILES = (CONFIG_FILE, METRICS_FILE, TRAIN_METRICS_FILE, EVAL_FILE, POLICY_FILE)
 
 
 def cells(root: Path, seeds, scenarios, algorithms, sac: bool = True):
@@ -98,7 +50,7 @@ def all_finished(root: Path) -> list[Path]:
     outside its grid's algorithms (``+grid=long_delay algorithm=pbsac``) or by another grid that
     shares the root (``long_delay_pbsac``) is listed too, which ``--finished`` would miss."""
     out = []
-    for ev in sorted(Path(root).rglob("eval.json")):
+    for ev in sorted(Path(root).rglob(EVAL_FILE)):
         if cell_name(ev.parent):
             out += [ev.parent / f for f in COMMIT_FILES if (ev.parent / f).is_file()]
     return out
@@ -112,10 +64,10 @@ def status(root: Path, seeds, scenarios, algorithms, total_frames: int = 70_000,
         state, frames = folder_state(d)
         wall = None
         if state == "done":
-            ev = read_json(d / "eval.json")
+            ev = read_json(d / EVAL_FILE)
             wall = ev.get("wall_s")
             if "imported_from" not in ev and wall:
-                walls.append(((d / "eval.json").stat().st_mtime, len(walls), wall))
+                walls.append(((d / EVAL_FILE).stat().st_mtime, len(walls), wall))
         else:
             frames_left += total_frames - frames
         rows.append({"scenario": sc, "algorithm": a, "seed": s, "state": state, "frames": frames, "wall_s": wall, "dir": d})
@@ -143,7 +95,10 @@ def main(argv=None):
     args = p.parse_args(argv)
     if args.recent < 1:
         raise SystemExit(f"--recent must be >= 1, got {args.recent}")
-    g = grid_config(args.grid)
+    try:
+        g = grid_config(args.grid)
+    except ValueError as e:
+        raise SystemExit(f"--grid {e}")
     if args.all_finished:
         files = all_finished(Path(args.root or g["root"]))
         print("\n".join(str(f) for f in files))

@@ -26,33 +26,23 @@ from pathlib import Path
 
 import numpy as np
 
-import sys
-
+from torchrl_teleop._paper import FIG5_READING as PAPER
+from torchrl_teleop.algorithms import display_label
 from torchrl_teleop.files import atomic_write_bytes, figure_png
-from torchrl_teleop.trainers.run_folder import cell_name, read_json
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from grid_status import grid_config  # noqa: E402  (the grid config reader, beside this script)
+from torchrl_teleop.scenarios import HELD_OUT_SEED
+from torchrl_teleop.trainers.config import grid_config
+from torchrl_teleop.trainers.run_folder import EVAL_FILE, METRICS_FILE, cell_name, read_json
 
 FIG5 = grid_config("fig5")
 SCENARIOS = FIG5["scenarios"]
 ALGORITHMS = FIG5["algorithms"]
-LABEL = {"bsac": "BSAC", "sacas": "SACAS", "mapping": "Mapping", "sac": "SAC (delay-free)", "adsac": "AD-SAC",
-         "vdpo": "VDPO", "bsac-dr": "BSAC, fault randomisation", "bsac-drf": "BSAC, faults + friction randomised"}
 COLOR = {"bsac": "tab:red", "sacas": "tab:blue", "mapping": "tab:green", "sac": "black", "adsac": "tab:orange",
          "vdpo": "tab:purple", "bsac-dr": "tab:brown", "bsac-drf": "tab:pink"}
-#: The paper's reading of Fig. 5 (its text gives no numbers per cell).
-PAPER = {
-    "bsac": "near delay-free, best in every scenario; small drop under random delay",
-    "sacas": "~0.5 under constant delay; degrades with random delay",
-    "mapping": "fails to learn in every scenario",
-    "sac": "the ceiling",
-}
 
 
 def load_cells(root: Path) -> list[dict]:
     cells = []
-    for ev_path in sorted(root.glob("*/*/eval.json")):
+    for ev_path in sorted(root.glob(f"*/*/{EVAL_FILE}")):
         d = ev_path.parent
         name = cell_name(d)
         if name is None:  # not an <algorithm>-s<seed> cell folder
@@ -60,8 +50,8 @@ def load_cells(root: Path) -> list[dict]:
         algo, seed = name
         ev = read_json(ev_path)
         curve = []
-        if (d / "metrics.csv").exists():
-            with open(d / "metrics.csv", newline="") as f:
+        if (d / METRICS_FILE).exists():
+            with open(d / METRICS_FILE, newline="") as f:
                 curve = [(int(float(r["frames"])), float(r["eval_return"]), float(r["eval_success"])) for r in csv.DictReader(f)]
         cells.append({"scenario": d.parent.name, "algorithm": algo, "seed": seed, "success": ev["success_rate"],
                       "steps": ev["steps_mean"], "return": ev["return_mean"], "frames": ev["frames"],
@@ -112,14 +102,14 @@ def table(cells: list[dict], grid: dict = FIG5) -> tuple[str, str]:
         seeds = " / ".join(f"{c['success']:.2f}" for c in cs)
         return f"**{m:.2f}**" + (f" ({seeds})" if len(cs) > 1 else " (1 seed)")
 
-    md = ["| scenario | " + " | ".join(LABEL[a] for a in algorithms) + " |", "| --- |" + " ---: |" * len(algorithms)]
+    md = ["| scenario | " + " | ".join(display_label(a) for a in algorithms) + " |", "| --- |" + " ---: |" * len(algorithms)]
     for sc in grid["scenarios"]:
         md.append(f"| {sc} | " + " | ".join(cell(sc, a) for a in algorithms) + " |")
     if grid["sac"]:
         md.append(f"| no delay | SAC: {cell('none', 'sac')} |" + " |" * (len(algorithms) - 1))
     md.append("")
     episodes = sorted({c.get("episodes") for c in cells} - {None}) or [100]
-    seed = sorted({c.get("eval_seed") for c in cells} - {None}) or [31337]
+    seed = sorted({c.get("eval_seed") for c in cells} - {None}) or [HELD_OUT_SEED]
     md.append(f"Success rate on {'/'.join(map(str, episodes))} held-out episodes (seed {'/'.join(map(str, seed))}) of each "
               f"cell's final policy ({_steps(grid['total_frames'])} env steps): the mean over seeds in bold, each seed in "
               f"brackets (seeds {' / '.join(map(str, grid['seeds']))}).")
@@ -128,7 +118,7 @@ def table(cells: list[dict], grid: dict = FIG5) -> tuple[str, str]:
     md.append("| algorithm | the paper's reading of Fig. 5 | ours (computed from the table above) |")
     md.append("| --- | --- | --- |")
     for a in [*algorithms, *(["sac"] if grid["sac"] else [])]:
-        md.append(f"| {LABEL[a]} | {PAPER.get(a, '(not in the paper)')} | {ours[a]} |")
+        md.append(f"| {display_label(a)} | {PAPER.get(a, '(not in the paper)')} | {ours[a]} |")
     md.append("")
     md.append("Constant and random are means over the scenarios of that kind that have the algorithm; "
               "'best' compares the means over seeds (a tie counts as best).")
@@ -136,7 +126,7 @@ def table(cells: list[dict], grid: dict = FIG5) -> tuple[str, str]:
 
 
 def reading(by: dict, grid: dict = FIG5) -> dict[str, str]:
-    """Our reading of the table, one line per algorithm, in the terms of :data:`PAPER`.
+    """Our reading of the table, one line per algorithm, in the terms of the paper's reading (:data:`PAPER`).
 
     ``by`` maps (scenario, algorithm) to its finished cells.
     """
@@ -166,7 +156,7 @@ def reading(by: dict, grid: dict = FIG5) -> dict[str, str]:
         full = [sc for sc in have if all((sc, b) in mean for b in ALGORITHMS)]
         if full:
             best = [sc for sc in full if mean[sc, a] >= max(mean[sc, b] for b in ALGORITHMS)]
-            lost = [f"{sc}: {LABEL[max(ALGORITHMS, key=lambda b: mean[sc, b])]}" for sc in full if sc not in best]
+            lost = [f"{sc}: {display_label(max(ALGORITHMS, key=lambda b: mean[sc, b]))}" for sc in full if sc not in best]
             which = ""  # name the shorter list: where it lost, or where it won
             if lost:
                 which = f" (not {', '.join(lost)})" if len(best) > len(full) / 2 else f" ({', '.join(best)})" if best else ""
@@ -207,7 +197,7 @@ def fig5(cells: list[dict], path: Path, grid: dict = FIG5):
                 n = min(len(c["curve"]) for c in cs)
                 x = np.array([p[0] for p in cs[0]["curve"][:n]])
                 y = np.array([[p[1] for p in c["curve"][:n]] for c in cs])
-                ax.plot(x, y.mean(0), color=COLOR[a], label=f"{LABEL[a]} ({len(cs)})")
+                ax.plot(x, y.mean(0), color=COLOR[a], label=f"{display_label(a)} ({len(cs)})")
                 if len(cs) > 1:
                     ax.fill_between(x, y.min(0), y.max(0), color=COLOR[a], alpha=0.2)
             if sac:
@@ -229,7 +219,7 @@ def fig5(cells: list[dict], path: Path, grid: dict = FIG5):
                 if not vals:
                     continue
                 xpos = j + (i - (len(ALGORITHMS) - 1) / 2) * width
-                ax.bar(xpos, np.mean(vals), width, color=COLOR[a], alpha=0.7, label=LABEL[a] if j == 0 else None)
+                ax.bar(xpos, np.mean(vals), width, color=COLOR[a], alpha=0.7, label=display_label(a) if j == 0 else None)
                 ax.scatter([xpos] * len(vals), vals, color="black", s=8, zorder=3)
         if sac:
             ax.axhline(np.mean([c["success"] for c in sac]), color="black", ls="--", lw=1, label="delay-free SAC")
@@ -240,7 +230,7 @@ def fig5(cells: list[dict], path: Path, grid: dict = FIG5):
     handles_sac = bool(sac)
     from matplotlib.lines import Line2D
 
-    handles = [Line2D([], [], color=COLOR[a], label=LABEL[a]) for a in ALGORITHMS]
+    handles = [Line2D([], [], color=COLOR[a], label=display_label(a)) for a in ALGORITHMS]
     if handles_sac:
         handles.append(Line2D([], [], color="black", ls="--", label="delay-free SAC (final)"))
     fig.legend(handles=handles, loc="lower center", ncol=4, bbox_to_anchor=(0.5, -0.03))
@@ -265,7 +255,7 @@ def fig6(cells: list[dict], path: Path, timing: dict | None, grid: dict = FIG5):
         if walls[a]:
             ax.bar(i, np.mean(walls[a]), color=COLOR[a], alpha=0.7)
             ax.scatter([i] * len(walls[a]), walls[a], color="black", s=8, zorder=3)
-    ax.set_xticks(range(len(algos)), [f"{LABEL[a]}\n({len(walls[a])} cells)" for a in algos], fontsize=8)
+    ax.set_xticks(range(len(algos)), [f"{display_label(a)}\n({len(walls[a])} cells)" for a in algos], fontsize=8)
     ax.set_ylabel(f"wall-clock per {_steps(grid['total_frames'])}-step training (min)")
     ax.set_title(f"grid runs ({grid['parallel']} side by side)")
     if timing:
@@ -274,7 +264,7 @@ def fig6(cells: list[dict], path: Path, timing: dict | None, grid: dict = FIG5):
         x = np.arange(len(rows))
         ax.bar(x - 0.2, [r["env_ms_per_step"] for r in rows], 0.4, label="env step (ms, 4 robots + delay stack)")
         ax.bar(x + 0.2, [r["update_ms"] for r in rows], 0.4, label="gradient update (ms, batch 256)")
-        ax.set_xticks(x, [LABEL[r["algorithm"]] for r in rows], fontsize=8)
+        ax.set_xticks(x, [display_label(r["algorithm"]) for r in rows], fontsize=8)
         ax.set_title(f"controlled, {timing.get('load', '')}")
         ax.legend(fontsize=8)
     fig.tight_layout()
@@ -290,7 +280,10 @@ def main(argv=None):
                                  "committed tables)")
     p.add_argument("--timing", help="JSON written by benchmarks/training_time.py --json (adds a panel to Fig. 6)")
     args = p.parse_args(argv)
-    grid = grid_config(args.grid)
+    try:
+        grid = grid_config(args.grid)
+    except ValueError as e:
+        raise SystemExit(f"--grid {e}")
     root = Path(args.root or grid["root"])
     out = Path(args.out or Path("runs") / "plots" / grid["name"])
     cells = load_cells(root)

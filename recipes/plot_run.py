@@ -13,48 +13,12 @@ its folder name and what its ``config.yaml`` says (algorithm, delay, jitter, obs
 from __future__ import annotations
 
 import argparse
-import csv
-import json
 from pathlib import Path
 
-from omegaconf import OmegaConf
-
 from torchrl_teleop.files import atomic_write_bytes, figure_png
+from torchrl_teleop.trainers.run_folder import CURVE_COLUMNS, read_run
 
-PANELS = [("eval_success", "success rate"), ("eval_return", "evaluation return"), ("eval_collision", "collision rate")]
-
-
-def _describe(run: Path) -> str:
-    """What the run's stored config says about it, briefly (``bsac, d=6, xi_o=3``)."""
-    if (run / "config.yaml").exists():
-        cfg = OmegaConf.to_container(OmegaConf.load(run / "config.yaml"))
-        delay, env = cfg.get("delay") or {}, cfg.get("env") or {}
-        algorithm, total, jitter = cfg.get("algorithm"), delay.get("total"), delay.get("obs_jitter") or 0
-        obstacles = env.get("obstacles")
-    elif (run / "config.json").exists():  # the argparse recipe's runs
-        cfg = json.loads((run / "config.json").read_text())
-        algorithm, total, jitter, obstacles = cfg.get("algorithm"), cfg.get("delay"), cfg.get("obs_jitter") or 0, cfg.get("obstacles")
-    else:
-        return ""
-    parts = [str(algorithm)] + ([] if algorithm == "sac" or total is None else [f"d={total}"])
-    parts += [f"xi_o={jitter}"] if jitter and algorithm != "sac" else []
-    parts += ["obstacles"] if obstacles else []
-    return ", ".join(parts)
-
-
-def read_run(run: Path) -> dict:
-    """``{"label", "frames", <panel columns>}`` of one run folder's metrics.csv."""
-    path = run / "metrics.csv"
-    if not path.is_file():
-        raise SystemExit(f"{run}: no metrics.csv (a run folder written by recipes/bsac_freefloating.py)")
-    with open(path, newline="") as f:
-        rows = [r for r in csv.DictReader(f) if r.get("frames")]
-    out = {"run": str(run), "label": run.name + (f" ({d})" if (d := _describe(run)) else ""),
-           "frames": [int(float(r["frames"])) for r in rows]}
-    for key, _ in PANELS:
-        if rows and rows[0].get(key, "") != "":
-            out[key] = [float(r[key]) if r.get(key, "") != "" else float("nan") for r in rows]
-    return out
+PANELS = list(zip(CURVE_COLUMNS, ("success rate", "evaluation return", "collision rate")))
 
 
 def plot(curves: list[dict], path: Path, title: str | None = None) -> None:
@@ -89,7 +53,10 @@ def main(argv=None) -> list[dict]:
     p.add_argument("--out", type=Path, default=Path("runs/plots/curves.png"), help="the PNG to write")
     p.add_argument("--title", help="the figure's title (default: none)")
     args = p.parse_args(argv)
-    curves = [read_run(r) for r in args.runs]
+    try:
+        curves = [read_run(r) for r in args.runs]
+    except FileNotFoundError as e:
+        raise SystemExit(str(e))
     plot(curves, args.out, args.title)
     for c in curves:
         last = f"success {c['eval_success'][-1]:.2f} at {c['frames'][-1]} frames" if c.get("eval_success") else "no rows"

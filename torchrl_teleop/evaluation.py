@@ -15,8 +15,10 @@ Example:
 from __future__ import annotations
 
 import math
+import time
 
 import torch
+from tensordict.nn import TensorDictModuleBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
 from torchrl_teleop.algorithms import POLICY_KEY, check_algorithm
@@ -162,3 +164,34 @@ def _history_from_width(policy, delay: DelayConfig, env) -> DelayConfig:
     except ValueError:
         env.close()
         raise
+
+
+class Timed(TensorDictModuleBase):
+    """Wraps a policy and accumulates its wall time and the decisions it took (one per
+    robot of a batch), for the cost of a decision beside an evaluation's numbers.
+
+    Example:
+        >>> from torchrl_teleop.env_factory import DelayConfig
+        >>> from torchrl_teleop.modules.controllers import classical_controller
+        >>> timed = Timed(classical_controller("jacobian", DelayConfig(delay=6), {}))
+        >>> _ = evaluate(timed, DelayConfig(delay=6), "bsac", episodes=2, seed=0, max_steps=5)
+        >>> timed.decisions, timed.us_per_decision() > 0
+        (10, True)
+    """
+
+    def __init__(self, policy):
+        super().__init__()
+        self.policy = policy
+        self.in_keys, self.out_keys = policy.in_keys, policy.out_keys
+        self.seconds, self.decisions = 0.0, 0
+
+    def forward(self, td):
+        t0 = time.perf_counter()
+        out = self.policy(td)
+        self.seconds += time.perf_counter() - t0
+        self.decisions += max(1, td.batch_size.numel())
+        return out
+
+    def us_per_decision(self) -> float:
+        """Microseconds per decision so far."""
+        return 1e6 * self.seconds / max(1, self.decisions)

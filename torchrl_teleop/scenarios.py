@@ -65,3 +65,10 @@ def link_name(total: int, obs: int | None = None, obs_jitter: int = 0, action_ji
 def scenario_name(delay) -> str:
     """The name of a :class:`~torchrl_teleop.env_factory.DelayConfig`'s link (:func:`link_name`)."""
     return link_name(delay.delay, delay.obs_delay, delay.obs_jitter, delay.action_jitter, delay.initial)
+
+
+# ---------------------------------------------------------------- the held-out seed
+#: The seed of every held-out evaluation (the recipe's final evaluation, the evaluators'
+#: default, the committed tables): never used in training or in choosing a policy.
+HELD_OUT_SEED = 31337
+__all__ += ["HELD_OUT_SEED"]

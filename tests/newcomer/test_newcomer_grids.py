@@ -30,8 +30,10 @@ def test_grid_config_reads_the_sweep():
     assert g["seeds"] == [0, 1, 2] and g["total_frames"] == 120_000 and g["root"] == "results/long_delay"
     f = gs.grid_config("fig5")
     assert len(f["scenarios"]) == 8 and f["algorithms"] == ["bsac", "sacas", "mapping"] and f["total_frames"] == 70_000
-    with pytest.raises(SystemExit, match=r"allowed values: \[.*'fig5', 'long_delay'"):
+    with pytest.raises(ValueError, match=r"allowed values: \[.*'fig5', 'long_delay'"):
         gs.grid_config("fig6")
+    with pytest.raises(SystemExit, match=r"--grid fig6: no grid config at .* allowed values: \[.*'fig5', 'long_delay'"):
+        gs.main(["--grid", "fig6"])
 
 
 def test_a_fault_randomised_grid_names_its_run_folders():

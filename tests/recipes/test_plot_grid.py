@@ -6,6 +6,7 @@ import json
 import pytest
 
 from _recipes import load_recipe
+from torchrl_teleop.algorithms import ALGORITHM_SPECS, display_label
 
 pg = load_recipe("plot_grid")
 
@@ -44,7 +45,7 @@ def test_table_means_over_seeds_and_our_reading(grid):
     ours = {}
     for line in md.splitlines():
         cols = line.strip("| ").split(" | ")
-        if len(cols) == 3 and cols[0] in pg.LABEL.values():
+        if len(cols) == 3 and cols[0] in {display_label(a) for a in ALGORITHM_SPECS}:
             ours[cols[0]] = cols[2]
     # BSAC: means 0.95 (c-2), 0.7 (c-4) constant; 0.6 (r-2) random; best in c-2 only of the two full
     # scenarios; SAC is 0.8, so BSAC is at or above it in c-2 only

@@ -74,12 +74,14 @@ from torchrl_teleop.envs.scripted import scripted_action
 from torchrl_teleop.transforms.augment_state import augmented_width
 
 __all__ = [
+    "CLASSICAL_CONTROLLERS",
     "DelayedJacobianController",
     "JacobianLaw",
     "NominalForecast",
     "PredictiveController",
     "PredictiveMPC",
     "RobotModel",
+    "classical_controller",
     "decode_augmented",
 ]
 
@@ -563,3 +565,35 @@ class PredictiveMPC(PredictiveController):
     def __repr__(self):
         return (f"PredictiveMPC({self.delay.describe()}, K={self.history}, model={self.model}, law={self.law}, "
                 f"horizon={self.horizon}, gain_scales={self.gain_scales})")
+
+
+#: The classical controllers by name (:func:`classical_controller`), in the order of the tables.
+CLASSICAL_CONTROLLERS = ("jacobian", "predictive", "mpc")
+
+
+def classical_controller(name: str, delay, gains: dict):
+    """A classical controller of :data:`CLASSICAL_CONTROLLERS` on the nominal robot (60 kg
+    base, intact joints) with the gains ``gains`` (:class:`JacobianLaw`'s keyword arguments):
+    ``jacobian`` the Jacobian law on the late state, ``predictive`` the law on the model's
+    prediction of the current state, ``mpc`` the predictor with a 5-step MPC over the gain
+    (x0.5, x1, x2). ``delay``: the link's
+    :class:`~torchrl_teleop.env_factory.DelayConfig`.
+
+    Example:
+        >>> from torchrl_teleop.env_factory import DelayConfig
+        >>> classical_controller("predictive", DelayConfig(delay=6), {"gain": 3.0}).history
+        6
+        >>> classical_controller("pid", DelayConfig(delay=6), {})
+        Traceback (most recent call last):
+        ...
+        ValueError: controller='pid' is not supported; allowed values: ['jacobian', 'predictive', 'mpc']
+    """
+    if name not in CLASSICAL_CONTROLLERS:
+        raise ValueError(f"controller={name!r} is not supported; allowed values: {list(CLASSICAL_CONTROLLERS)}")
+    law = JacobianLaw(**gains)
+    model = RobotModel()  # the nominal robot: 60 kg base, intact joints
+    if name == "jacobian":
+        return DelayedJacobianController(model=model, law=law)
+    if name == "predictive":
+        return PredictiveController(delay, model=model, law=law)
+    return PredictiveMPC(delay, model=model, law=law, horizon=5, gain_scales=(0.5, 1.0, 2.0))

@@ -28,6 +28,8 @@ from typing import Any, Dict, Optional
 
 from omegaconf import MISSING, DictConfig, OmegaConf
 
+from torchrl_teleop.scenarios import HELD_OUT_SEED, link_name
+
 #: Where the recipe's ``config.yaml`` and its config groups (``grid/``, ``preset/``) live:
 #: ``recipes/`` of the checkout this package is imported from.
 RECIPE_DIR = Path(__file__).resolve().parents[2] / "recipes"
@@ -118,7 +120,7 @@ class EvalSection:
     every: int = 10_000  # frames between periodic evaluations
     episodes: int = 20  # episodes of a periodic evaluation (seed 10000 + frames)
     final_episodes: int = 100
-    final_seed: int = 31337  # held out: never used in training or in choosing a policy
+    final_seed: int = HELD_OUT_SEED  # held out: never used in training or in choosing a policy
 
 
 @dataclass
@@ -564,3 +566,57 @@ def learning_differences(a: DictConfig, b: DictConfig) -> list[str]:
     :data:`RESUMABLE_CHANGES`)."""
     return [k for k in config_differences(a, b) if not any(k == p or (p.endswith(".") and k.startswith(p))
                                                             for p in RESUMABLE_CHANGES)]
+
+
+# ---------------------------------------------------------------- grid configs
+#: The grid configs (``+grid=<name>``): the sweeps of the committed grids.
+GRID_DIR = RECIPE_DIR / "grid"
+
+
+def grid_config(grid: str = "fig5") -> dict:
+    """The cells of a grid config (``recipes/grid/<grid>.yaml``, or a path to one): seeds,
+    scenarios, algorithms (``sac`` apart: delay-free, one cell per seed), the budget, the
+    root of its cells and the launcher's trainings side by side. A name with no config is a
+    ValueError naming the allowed values.
+
+    Example:
+        >>> g = grid_config("fig5")
+        >>> g["scenarios"][:3], g["algorithms"], g["sac"], g["total_frames"], g["root"]
+        (['c-2', 'c-4', 'c-6'], ['bsac', 'sacas', 'mapping'], True, 70000, 'results/grid')
+    """
+    path = Path(grid) if str(grid).endswith((".yaml", ".yml")) else GRID_DIR / f"{grid}.yaml"
+    if not path.is_file():
+        names = sorted(p.stem for p in GRID_DIR.glob("*.yaml"))
+        raise ValueError(f"{grid}: no grid config at {path}; allowed values: {names} or a path to a .yaml")
+    cfg = OmegaConf.load(path)
+    params = OmegaConf.select(cfg, "hydra.sweeper.params") or {}
+
+    def listed(key, default):
+        v = params.get(key)
+        return default if v is None else [x.strip() for x in str(v).split(",") if x.strip()]
+
+    algorithms = listed("algorithm", ["bsac"])
+    # a domain-randomised grid's run folders are <algorithm>-dr[f]-s<seed> (run_dir)
+    suffix = fault_label(bool(OmegaConf.select(cfg, "env.randomize_faults")),
+                         bool(OmegaConf.select(cfg, "env.randomize_friction")))
+    algorithms = [f"{a}{suffix}" for a in algorithms]
+    launcher = OmegaConf.load(RECIPE_DIR / "hydra" / "launcher" / "local.yaml")
+    total = int(OmegaConf.select(cfg, "collector.total_frames") or 100_000)
+    if params.get("delay") is not None:
+        scenarios = listed("delay", ["c-6"])
+    else:  # one link, set in the grid's delay section (the bpql grid: d9-o5-jo0-ja0)
+        d = OmegaConf.select(cfg, "delay") or {}
+        scenarios = [link_name(int(d.get("total", 6)), d.get("obs"), int(d.get("obs_jitter", 0)),
+                               int(d.get("action_jitter", 0)), d.get("initial", "zeros"))]
+    # a swept config group of tasks (+grid/bpql: inverted_pendulum,half_cheetah): each task is a
+    # folder level of its own (env_dir), <root>/<env id>/<scenario>/...; the budget is the
+    # largest task's
+    for key in [k for k in params if str(k).startswith("+grid/")]:
+        tasks = [OmegaConf.load(GRID_DIR / str(key)[len("+grid/"):] / f"{t}.yaml") for t in listed(key, [])]
+        scenarios = [f"{OmegaConf.select(t, 'env.id')}/{sc}" for t in tasks for sc in scenarios]
+        total = max([total, *(int(OmegaConf.select(t, "collector.total_frames") or 0) for t in tasks)])
+    return {"name": path.stem, "path": path, "seeds": [int(x) for x in listed("seed", ["0"])],
+            "scenarios": scenarios, "algorithms": [a for a in algorithms if a != "sac"],
+            "sac": "sac" in algorithms, "total_frames": total,
+            "root": str(OmegaConf.select(cfg, "run.root") or "runs"),
+            "parallel": int(OmegaConf.select(cfg, "hydra.launcher.n_jobs") or launcher.get("n_jobs", 1))}

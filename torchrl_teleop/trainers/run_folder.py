@@ -114,6 +114,59 @@ def last_logged_frames(metrics_csv) -> int:
         return 0
 
 
+#: The columns of a metrics file that make learning curves (:func:`read_run`).
+CURVE_COLUMNS = ("eval_success", "eval_return", "eval_collision")
+
+
+def describe_run(run) -> str:
+    """What a run folder's stored config says about it, briefly (``bsac, d=6, xi_o=3``):
+    its ``config.yaml``, or the ``config.json`` of the earlier argparse recipe; "" when it
+    has neither."""
+    run = Path(run)
+    if (run / CONFIG_FILE).exists():
+        cfg = OmegaConf.to_container(OmegaConf.load(run / CONFIG_FILE))
+        delay, env = cfg.get("delay") or {}, cfg.get("env") or {}
+        algorithm, total, jitter = cfg.get("algorithm"), delay.get("total"), delay.get("obs_jitter") or 0
+        obstacles = env.get("obstacles")
+    elif (run / "config.json").exists():  # the argparse recipe's runs
+        cfg = json.loads((run / "config.json").read_text())
+        algorithm, total, jitter, obstacles = cfg.get("algorithm"), cfg.get("delay"), cfg.get("obs_jitter") or 0, cfg.get("obstacles")
+    else:
+        return ""
+    parts = [str(algorithm)] + ([] if algorithm == "sac" or total is None else [f"d={total}"])
+    parts += [f"xi_o={jitter}"] if jitter and algorithm != "sac" else []
+    parts += ["obstacles"] if obstacles else []
+    return ", ".join(parts)
+
+
+def read_run(run) -> dict:
+    """``{"run", "label", "frames", <curve columns>}`` of one run folder's metrics file: a
+    list per column of :data:`CURVE_COLUMNS` that the file fills (NaN where a row leaves it
+    empty), the label the folder's name and :func:`describe_run`. A folder without a metrics
+    file is a FileNotFoundError naming it.
+
+    Example:
+        >>> import tempfile, pathlib
+        >>> d = pathlib.Path(tempfile.mkdtemp())
+        >>> _ = (d / METRICS_FILE).write_text("frames,eval_return,eval_success\\n1000,-5.0,0.5\\n")
+        >>> r = read_run(d)
+        >>> r["frames"], r["eval_success"], "eval_collision" in r
+        ([1000], [0.5], False)
+    """
+    run = Path(run)
+    path = run / METRICS_FILE
+    if not path.is_file():
+        raise FileNotFoundError(f"{run}: no {METRICS_FILE} (a run folder written by recipes/bsac_freefloating.py)")
+    with open(path, newline="") as f:
+        rows = [r for r in csv.DictReader(f) if r.get("frames")]
+    out = {"run": str(run), "label": run.name + (f" ({d})" if (d := describe_run(run)) else ""),
+           "frames": [int(float(r["frames"])) for r in rows]}
+    for key in CURVE_COLUMNS:
+        if rows and rows[0].get(key, "") != "":
+            out[key] = [float(r[key]) if r.get(key, "") != "" else float("nan") for r in rows]
+    return out
+
+
 def has_run(path) -> bool:
     """Whether ``path`` holds files of a training run."""
     path = Path(path)
