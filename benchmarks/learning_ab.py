@@ -24,6 +24,8 @@ import sys
 import tempfile
 from pathlib import Path
 
+from torchrl_teleop.trainers.run_folder import EVAL_FILE, METRICS_FILE, POLICY_FILE, TRAIN_METRICS_FILE
+
 WALL = {"wall_s", "fps", "ups"}
 SMALL = ["env.num_envs=2", "collector.frames_per_batch=50", "collector.init_random_frames=200", "optim.batch_size=32",
          "network.hidden=32", "eval.every=200", "eval.episodes=2", "eval.final_episodes=2", "run.checkpoint_every=100",
@@ -61,7 +63,7 @@ def compare(a: Path, b: Path) -> list[str]:
     from torchrl_teleop.policies import load_policy
 
     diffs = []
-    for name in ("metrics.csv", "train_metrics.csv"):
+    for name in (METRICS_FILE, TRAIN_METRICS_FILE):
         ra, rb = _rows(a / name), _rows(b / name)
         if len(ra) != len(rb):
             diffs.append(f"{name}: {len(ra)} rows against {len(rb)}")
@@ -70,13 +72,13 @@ def compare(a: Path, b: Path) -> list[str]:
             if bad:
                 diffs.append(f"{name} row {i}: {', '.join(bad)} differ")
                 break
-    ea, eb = (json.loads((p / "eval.json").read_text()) for p in (a, b))
+    ea, eb = (json.loads((p / EVAL_FILE).read_text()) for p in (a, b))
     for k in ("success_rate", "steps_mean", "return_mean"):
         if ea.get(k) != eb.get(k):
-            diffs.append(f"eval.json {k}: {ea.get(k)} against {eb.get(k)}")
-    sa, sb = (load_policy(p / "policy.pt")[0].state_dict() for p in (a, b))
+            diffs.append(f"{EVAL_FILE} {k}: {ea.get(k)} against {eb.get(k)}")
+    sa, sb = (load_policy(p / POLICY_FILE)[0].state_dict() for p in (a, b))
     if set(sa) != set(sb) or any(not torch.equal(sa[k], sb[k]) for k in sa):
-        diffs.append("policy.pt weights differ")
+        diffs.append(f"{POLICY_FILE} weights differ")
     return diffs
 
 

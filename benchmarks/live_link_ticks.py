@@ -18,14 +18,11 @@ there and the two runs part; the diagnostic should put the first difference exac
 from __future__ import annotations
 
 import argparse
-import sys
-from pathlib import Path
 
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from machine import cpu_model  # noqa: E402  (beside this script)
+from torchrl_teleop.files import cpu_model
 
 
 def in_process_commands(link, steps: int, seed: int) -> np.ndarray:

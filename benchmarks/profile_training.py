@@ -12,9 +12,9 @@ from __future__ import annotations
 
 import argparse
 import cProfile
+import importlib.util
 import pstats
 import re
-import sys
 import tempfile
 from pathlib import Path
 
@@ -42,8 +42,9 @@ def main(argv=None):
     p.add_argument("--frames", type=int, default=3000)
     p.add_argument("--random-frames", type=int, default=1000)
     args = p.parse_args(argv)
-    sys.path.insert(0, str(ROOT / "recipes"))
-    import bsac_freefloating as recipe
+    spec = importlib.util.spec_from_file_location("bsac_freefloating", ROOT / "recipes" / "bsac_freefloating.py")
+    recipe = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(recipe)
 
     out = tempfile.mkdtemp(prefix="profile_training_")
     argv_ = [f"collector.total_frames={args.frames}", f"collector.init_random_frames={args.random_frames}",

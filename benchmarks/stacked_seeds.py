@@ -19,14 +19,11 @@ import argparse
 import math
 import os
 import statistics
-import sys
 import time
-from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from machine import cpu_model  # noqa: E402  (beside this script)
+from torchrl_teleop.files import cpu_model
 
 B, H, DX, DB, A = 256, 256, 62, 37, 3  # c-6: x_t is 62 wide, the belief 37, 3 joints
 

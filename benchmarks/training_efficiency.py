@@ -38,10 +38,11 @@ import sys
 import time
 from pathlib import Path
 
+from torchrl_teleop.files import cpu_model
+from torchrl_teleop.scenarios import HELD_OUT_SEED
+from torchrl_teleop.trainers.run_folder import EVAL_FILE, METRICS_FILE
+
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from machine import cpu_model  # noqa: E402  (beside this script)
 
 #: The training variants: recipe overrides on top of the recipe's defaults.
 VARIANTS = {
@@ -69,7 +70,7 @@ VARIANTS = {
     "crossq_n3": ["collector.total_frames=40000", "optim.crossq=true", "optim.actor_every=3", "optim.adam_beta1=0.5",
                   "optim.lr=0.001", "optim.n_step=3", "optim.target_entropy=-6"],
 }
-HELD_OUT_SEED, HELD_OUT_EPISODES, TARGET, RELAPSE_FLOOR = 31337, 100, 0.95, 0.90
+HELD_OUT_EPISODES, TARGET, RELAPSE_FLOOR = 100, 0.95, 0.90
 
 
 def _fmt(v, scale=1.0, digits=2) -> str:
@@ -132,7 +133,7 @@ def held_out(folder: Path) -> dict[int, float]:
 
 
 def summarize_run(folder: Path) -> dict:
-    metrics = list(csv.DictReader((folder / "metrics.csv").open()))
+    metrics = list(csv.DictReader((folder / METRICS_FILE).open()))
     wall = {int(r["frames"]): float(r["wall_s"]) for r in metrics}
     periodic = [(int(r["frames"]), float(r["eval_success"])) for r in metrics]
     ho = held_out(folder)
@@ -164,12 +165,12 @@ def main(argv=None) -> dict:
     load_before = os.getloadavg()
     t0 = time.time()
     queues = {v: [(train_cmd(v, s, k, run_dir(args.out, v, s, k), args.every, args.extra), run_dir(args.out, v, s, k))
-                  for s in args.scenarios for k in args.seeds if not (run_dir(args.out, v, s, k) / "eval.json").exists()]
+                  for s in args.scenarios for k in args.seeds if not (run_dir(args.out, v, s, k) / EVAL_FILE).exists()]
               for v in args.variants}
     if not args.report:
         train_queues(queues)
     def done(v, s, k):
-        return (run_dir(args.out, v, s, k) / "eval.json").exists()
+        return (run_dir(args.out, v, s, k) / EVAL_FILE).exists()
 
     runs = {v: {s: {k: summarize_run(run_dir(args.out, v, s, k)) for k in args.seeds if done(v, s, k)}
                 for s in args.scenarios} for v in args.variants}

@@ -1,4 +1,4 @@
-"""Loading the scripts under recipes/ as modules in the tests."""
+"""Loading the scripts under recipes/ (and benchmarks/) as modules in the tests."""
 
 import importlib.util
 import sys
@@ -21,11 +21,23 @@ def small_run(*overrides: str) -> list[str]:
     return [o for o in SMALL_RUN if o.split("=", 1)[0] not in keys] + list(overrides)
 
 
-def load_recipe(name: str, alias: str | None = None):
-    """``recipes/<name>.py`` as a module, registered in sys.modules (its dataclasses look
-    their module up there)."""
-    spec = importlib.util.spec_from_file_location(alias or name, ROOT / "recipes" / f"{name}.py")
+def _load(path: Path, name: str):
+    spec = importlib.util.spec_from_file_location(name, path)
     mod = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = mod
     spec.loader.exec_module(mod)
     return mod
+
+
+def load_recipe(name: str, alias: str | None = None):
+    """``recipes/<name>.py`` as a module (``name`` may name a subfolder: ``paper/plot_grid``),
+    registered in sys.modules under ``alias`` or the file's stem (its dataclasses look their
+    module up there)."""
+    path = ROOT / "recipes" / f"{name}.py"
+    return _load(path, alias or path.stem)
+
+
+def load_benchmark(name: str, alias: str | None = None):
+    """``benchmarks/<name>.py`` as a module, registered in sys.modules like :func:`load_recipe`."""
+    path = ROOT / "benchmarks" / f"{name}.py"
+    return _load(path, alias or path.stem)

@@ -1,14 +1,11 @@
 """The link model's configuration: names, traces, refusals, the in-process twin's parameters."""
 
-import sys
-from pathlib import Path
-
 import pytest
+from _recipes import load_recipe
 
 from torchrl_teleop.link import Direction, LinkConfig, in_process_transforms, load_trace
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "recipes"))
-import teleop_live  # noqa: E402
+teleop_live = load_recipe("teleop_live")
 
 
 def test_named_links_are_the_delay_model_s():

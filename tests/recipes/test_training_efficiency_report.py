@@ -7,6 +7,7 @@ import csv
 import json
 
 import pytest
+from torchrl_teleop.scenarios import HELD_OUT_SEED
 
 
 def _run(folder, wall, periodic, held_out):
@@ -22,17 +23,16 @@ def _run(folder, wall, periodic, held_out):
         w = csv.writer(f)
         w.writerow(["frames", "success_rate", "seed"])
         for fr, s in zip(frames, held_out):
-            w.writerow([fr, s, 31337])
+            w.writerow([fr, s, HELD_OUT_SEED])
             (folder / "snapshots" / f"policy_{fr:08d}.pt").write_bytes(b"")
     (folder / "eval.json").write_text("{}")
 
 
 @pytest.fixture
-def report(tmp_path, monkeypatch):
-    from _recipes import ROOT
+def report(tmp_path):
+    from _recipes import load_benchmark
 
-    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
-    from training_efficiency import main
+    main = load_benchmark("training_efficiency").main
 
     # today: first held-out 0.95 at 15k (wall 300 s), run 400 s; periodic dips to 0.85 after 0.95
     _run(tmp_path / "today" / "c-6" / "bsac-s0", [100, 200, 300, 400], [0.5, 0.95, 0.85, 1.0], [0.5, 0.9, 0.96, 0.97])
