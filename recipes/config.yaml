@@ -1,4 +1,4 @@
-# The training recipe's defaults (schema: recipes/train_config.py: TrainConfig).
+# The training recipe's defaults (schema: torchrl_teleop/trainers/config.py: TrainConfig).
 # `python recipes/bsac_freefloating.py` trains BSAC at constant delay 6 (d_o = d_a = 3);
 # override any field on the command line, e.g. `algorithm=sacas delay=r-4 seed=1`,
 # `delay.total=8`, `collector.total_frames=70000`, `run.out_dir=runs/mine`.

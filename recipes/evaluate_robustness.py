@@ -26,7 +26,7 @@ so that a stopped run leaves what it finished):
 
 Two scenarios are not the paper's experiments and say so: ``obs_delay``
 evaluates the given policy (trained with one split d_o + d_a = d) under every
-split d_o = 0..d; Fig. 7 retrains a policy per split (``recipes/do_sweep.py``).
+split d_o = 0..d; Fig. 7 retrains a policy per split (``recipes/paper/do_sweep.py``).
 ``obstacles`` is the direct transfer of Fig. 9 to the obstacle task, one case per
 layout of ``OBSTACLE_LAYOUTS`` (``FreeFloatingEnv(obstacles=name)``); the retraining of
 Fig. 10 is a training run (``results/obstacles.md``).

@@ -6,7 +6,7 @@ The training's own periodic evaluation uses 20 episodes (cheap, noisy). This eva
 ``RUN/snapshots/policy_<frames>.pt`` with ``--episodes`` deterministic episodes under the
 delay stored in each file and writes ``RUN/snapshot_eval.csv`` (frames, success_rate,
 steps_mean, steps_std, return_mean, episodes, seed), atomically;
-``recipes/plot_curves.py`` plots it when present.
+``recipes/paper/plot_curves.py`` plots it when present.
 """
 
 from __future__ import annotations

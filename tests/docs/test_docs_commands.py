@@ -21,7 +21,7 @@ ROOT = Path(__file__).resolve().parents[2]
 DOCS = sorted({ROOT / "README.md", ROOT / "CONTRIBUTING.md", *ROOT.glob("docs/*.md"), *ROOT.glob("results/*.md"),
                *ROOT.glob("results/*/README.md"),
                *ROOT.glob("results/model_cards/*.md"), *ROOT.glob("recipes/grid/*.yaml"), *ROOT.glob("recipes/preset/*.yaml"),
-               *ROOT.glob("recipes/*.py")})
+               *ROOT.glob("recipes/*.py"), *ROOT.glob("recipes/paper/*.py")})
 # (results/<folder>/*.md other than README.md are tables a script wrote, with the command that wrote them.)
 # Placeholders the docs use for "your file here", and what stands in for them.
 PLACEHOLDERS = {"POLICY": "results/bsac_d6_policy.pt", "P": "results/bsac_d6_policy.pt", "LAYOUT": "side", "S": "0",
@@ -63,7 +63,7 @@ def _commands():
     for path in DOCS:
         for snippet in _snippets(path):
             for line in snippet.splitlines():
-                for m in re.finditer(r"python (recipes/[a-z_0-9]+\.py)", line):
+                for m in re.finditer(r"python (recipes/(?:paper/)?[a-z_0-9]+\.py)", line):
                     script = m.group(1)
                     if not (ROOT / script).exists() or script.endswith("teleop_live.py"):
                         continue
@@ -87,6 +87,17 @@ def test_the_docs_give_commands():
     assert len(HYDRA) >= 20 and len(ARGPARSE) >= 30
     files = {c.id.split(":")[0] for c in HYDRA}
     assert {"README.md", "results/README.md", "results/model_cards/bsac_d6.md"} <= files
+
+
+def test_every_script_the_docs_name_exists():
+    """A script moved (``recipes/paper/``) or gone leaves no stale path behind: every
+    ``recipes/...py`` a doc, a results page or a script's text names is a file."""
+    texts = {*DOCS, *ROOT.glob("results/**/*.md"), *ROOT.glob("benchmarks/*.py"), ROOT / "Makefile", ROOT / ".gitignore"}
+    named = {(path.relative_to(ROOT).as_posix(), m) for path in texts
+             for m in re.findall(r"(?<![\w/])(recipes/(?:[a-z_0-9]+/)*[a-z_0-9]+\.py)", path.read_text())}
+    assert len(named) >= 20
+    missing = sorted(f"{path}: {script}" for path, script in named if not (ROOT / script).is_file())
+    assert missing == []
 
 
 @pytest.fixture(scope="module")
@@ -145,7 +156,8 @@ class _Parsed(Exception):
 @pytest.mark.parametrize("script, args", ARGPARSE)
 def test_script_lines_parse(script, args, monkeypatch):
     """The script's own parser accepts the line (nothing runs: parsing stops it)."""
-    mod = load_recipe(Path(script).stem, alias=f"_docs_{Path(script).stem}")
+    name = script[len("recipes/"):-len(".py")]  # paper/<name> for a script of recipes/paper/
+    mod = load_recipe(name, alias=f"_docs_{name.replace('/', '_')}")
     original = argparse.ArgumentParser.parse_args
 
     def parse(self, argv=None, namespace=None):

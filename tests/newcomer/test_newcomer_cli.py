@@ -11,9 +11,10 @@ from _recipes import load_recipe
 ROOT = Path(__file__).resolve().parents[2]
 HYDRA_APPS = {"bsac_freefloating"}
 OTHERS = {"teleop_live", "evaluate_long_delay"}  # not covered here: the live link's and the long-delay study's scripts
-#: The recipes' shared modules (imported by the scripts, never run): recipes/utils.py, the schema, run folders.
-MODULES = {"utils", "train_config", "run_folder"}
-SCRIPTS = sorted(p.stem for p in (ROOT / "recipes").glob("*.py") if p.stem not in HYDRA_APPS | OTHERS | MODULES)
+#: Every script under recipes/ and recipes/paper/ (``paper/<name>``) but the ones above.
+SCRIPTS = sorted(p.relative_to(ROOT / "recipes").with_suffix("").as_posix()
+                 for p in [*(ROOT / "recipes").glob("*.py"), *(ROOT / "recipes" / "paper").glob("*.py")]
+                 if p.stem not in HYDRA_APPS | OTHERS)
 
 
 class _Stop(Exception):
@@ -22,7 +23,7 @@ class _Stop(Exception):
 
 def parser_of(name, monkeypatch) -> argparse.ArgumentParser:
     """The script's own parser, caught when its main() parses (nothing runs)."""
-    mod = load_recipe(name, alias=f"_cli_{name}")
+    mod = load_recipe(name, alias=f"_cli_{name.replace('/', '_')}")
     caught = []
 
     def parse(self, argv=None, namespace=None):
@@ -48,9 +49,10 @@ def _actions(parser, prefix=""):
 
 
 def test_every_script_is_listed():
-    assert {"evaluate", "render_rollout", "sb3_sac_delayed", "plot_run", "delay_transfer"} <= set(SCRIPTS)
-    for name in MODULES:  # a module, not a script: nothing runs it
-        assert '__name__ == "__main__"' not in (ROOT / "recipes" / f"{name}.py").read_text(), name
+    assert {"evaluate", "render_rollout", "sb3_sac_delayed", "plot_run", "delay_transfer", "paper/plot_grid",
+            "paper/grid_status"} <= set(SCRIPTS)
+    for name in SCRIPTS:  # a script: it runs as python recipes/<name>.py
+        assert '__name__ == "__main__"' in (ROOT / "recipes" / f"{name}.py").read_text(), name
 
 
 @pytest.mark.parametrize("name", SCRIPTS)

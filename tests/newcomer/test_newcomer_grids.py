@@ -8,8 +8,8 @@ import pytest
 from pathlib import Path
 from _recipes import load_recipe
 
-gs = load_recipe("grid_status", "grid_status_newcomer")
-pg = load_recipe("plot_grid", "plot_grid_newcomer")
+gs = load_recipe("paper/grid_status", "grid_status_newcomer")
+pg = load_recipe("paper/plot_grid", "plot_grid_newcomer")
 
 
 def _cell(root, scenario, algorithm, seed, success, frames=(40000, 80000, 120000)):

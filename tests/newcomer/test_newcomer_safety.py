@@ -29,7 +29,7 @@ class _Payload:
 
 
 def test_do_sweep_reads_a_policy_without_running_its_pickle(tmp_path, capsys):
-    ds = load_recipe("do_sweep", "do_sweep_safety")
+    ds = load_recipe("paper/do_sweep", "do_sweep_safety")
     run = tmp_path / "run"
     run.mkdir()
     torch.save({"meta": {"frames": 70000}, "x": _Payload()}, run / "policy.pt")

@@ -1,4 +1,4 @@
-"""recipes/bpql_reference.py reads a curve's value back from its pixels, and refuses an image
+"""recipes/paper/bpql_reference.py reads a curve's value back from its pixels, and refuses an image
 it was not measured on."""
 
 import pytest
@@ -7,7 +7,7 @@ from _recipes import load_recipe
 
 
 def _plot(path, size=(1130, 641)):
-    ref = load_recipe("bpql_reference")
+    ref = load_recipe("paper/bpql_reference")
     img = Image.new("RGB", size, "white")
     d = ImageDraw.Draw(img)
     for p in ref.PANELS.values():
@@ -37,7 +37,7 @@ def test_reads_the_value_of_each_curve_back(tmp_path):
 
 
 def test_refuses_another_image(tmp_path):
-    ref = load_recipe("bpql_reference")
+    ref = load_recipe("paper/bpql_reference")
     Image.new("RGB", (800, 600), "white").save(tmp_path / "small.png")
     with pytest.raises(ValueError, match="1130 x 641"):
         ref.read(tmp_path / "small.png")

@@ -1,4 +1,4 @@
-"""recipes/do_sweep.py (Fig. 7): picks each run's policy, evaluates it under its own split."""
+"""recipes/paper/do_sweep.py (Fig. 7): picks each run's policy, evaluates it under its own split."""
 
 import csv
 from pathlib import Path
@@ -18,7 +18,7 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 def _sweep():
-    return load_recipe("do_sweep")
+    return load_recipe("paper/do_sweep")
 
 
 def _fake_run(root: Path, obs_delay: int, delay: int = 6, seed: int = 0) -> Path:

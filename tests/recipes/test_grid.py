@@ -27,7 +27,7 @@ def _grid(tmp_path, *extra, root=None, timeout=900):
 
 
 def _status():
-    return load_recipe("grid_status")
+    return load_recipe("paper/grid_status")
 
 
 @pytest.mark.slow

@@ -1,4 +1,4 @@
-"""plot_grid.py: the grid's table, its reading beside the paper's, and the figures."""
+"""recipes/paper/plot_grid.py: the grid's table, its reading beside the paper's, and the figures."""
 
 import csv
 import json
@@ -8,7 +8,7 @@ import pytest
 from _recipes import load_recipe
 from torchrl_teleop.algorithms import ALGORITHM_SPECS, display_label
 
-pg = load_recipe("plot_grid")
+pg = load_recipe("paper/plot_grid")
 
 
 def _cell(root, scenario, algorithm, seed, success, wall_s=700.0):

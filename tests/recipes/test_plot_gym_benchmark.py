@@ -1,4 +1,4 @@
-"""recipes/plot_gym_benchmark.py: curves and the table from the BPQL grid's cells, beside
+"""recipes/paper/plot_gym_benchmark.py: curves and the table from the BPQL grid's cells, beside
 BPQL's read values, and the issue's targets computed from them."""
 
 import json
@@ -26,7 +26,7 @@ def test_table_and_targets(tmp_path):
         _cell(tmp_path, "HalfCheetah-v5", "sacas", s, {200000: 1000})
     # a training still running (no eval.json yet) is left out of the table and the targets
     _cell(tmp_path, "InvertedPendulum-v5", "mapping", 0, {50000: 7}, finished=False)
-    plot = load_recipe("plot_gym_benchmark")
+    plot = load_recipe("paper/plot_gym_benchmark")
     res = plot.main(["--cells", str(tmp_path), "--reference", str(tmp_path / "ref.json"), "--out", str(tmp_path)])
     md = "\n".join(res["markdown"])
     assert "| InvertedPendulum-v5 | BSAC | 501 (500-502, 3 seeds) | 967 (900-1000, 3 seeds) |" in md
@@ -45,7 +45,7 @@ def test_sacas_target_is_not_decided_by_a_missing_run(tmp_path):
     (tmp_path / "ref.json").write_text(json.dumps(ref))
     _cell(tmp_path, "HalfCheetah-v5", "bsac", 0, {200000: 2000})
     _cell(tmp_path, "HalfCheetah-v5", "bsac", 1, {200000: 2200})
-    plot = load_recipe("plot_gym_benchmark")
+    plot = load_recipe("paper/plot_gym_benchmark")
     args = ["--cells", str(tmp_path), "--reference", str(tmp_path / "ref.json"), "--out", str(tmp_path)]
     md = "\n".join(plot.main(args)["markdown"])
     assert "BSAC 2100 (mean of 2 seeds) against BPQL's 3472: not within 25%" in md
@@ -62,7 +62,7 @@ def test_an_arm_adds_its_own_series_rows_and_targets(tmp_path):
     _cell(main, "HalfCheetah-v5", "bsac", 0, {200000: 2000})
     _cell(ortho, "HalfCheetah-v5", "bsac", 0, {200000: 3500})
     _cell(ortho, "HalfCheetah-v5", "bsac", 1, {200000: 4500})
-    plot = load_recipe("plot_gym_benchmark")
+    plot = load_recipe("paper/plot_gym_benchmark")
     out = tmp_path / "out"
     args = ["--cells", str(main), "--reference", str(tmp_path / "ref.json"), "--out", str(out)]
     md = "\n".join(plot.main([*args, "--arm", f"orthogonal init={ortho}"])["markdown"])

@@ -341,7 +341,7 @@ def test_corrupt_config_is_one_clear_error_naming_the_file(tmp_path, recipe, fin
 
 
 def test_status_names_a_corrupt_eval_file(tmp_path):
-    mod = load_recipe("grid_status", "grid_status_rel")
+    mod = load_recipe("paper/grid_status", "grid_status_rel")
     cell = tmp_path / "c-2" / "bsac-s0"
     cell.mkdir(parents=True)
     (cell / "eval.json").write_text("{truncated")

@@ -3,7 +3,7 @@
 Dotted lines: the training's own 20-episode evaluations; solid lines with circles: the
 held-out re-evaluation of every snapshot (snapshot_eval.csv, when present).
 
-    python recipes/plot_curves.py runs/bsac-d6-s0 runs/sacas-d6-s0 runs/mapping-d6-s0 runs/sac-d6-s0 \
+    python recipes/paper/plot_curves.py runs/bsac-d6-s0 runs/sacas-d6-s0 runs/mapping-d6-s0 runs/sac-d6-s0 \
         --out results/learning_curves_d6.png
 """
 

@@ -1,6 +1,6 @@
 """Evaluate trained policies with a held-out seed and write a markdown results table.
 
-    python recipes/results_table.py results/bsac_d6_policy.pt results/sacas_d6_policy.pt ... \
+    python recipes/paper/results_table.py results/bsac_d6_policy.pt results/sacas_d6_policy.pt ... \
         --runs runs/bsac-d6-s0 runs/sacas-d6-s0 ... --episodes 100 --seed 777 --out results/table_d6.md
 
 Each row gives the policy, the algorithm, the delay, the training seed, the env steps and
@@ -74,7 +74,7 @@ def main(argv=None):
         )
         print(lines[-1], file=sys.stderr)
     header = (
-        f"Made by `python recipes/results_table.py {' '.join(map(str, args.policies))}"
+        f"Made by `python recipes/paper/results_table.py {' '.join(map(str, args.policies))}"
         f"{' --runs ' + ' '.join(map(str, runs)) if args.runs else ''} --episodes {args.episodes} --seed {args.seed} --out {args.out}`"
         f" at commit {git_commit()}; {args.episodes} deterministic episodes, evaluation seed {args.seed} (not used in training or tuning).\n\n"
     )

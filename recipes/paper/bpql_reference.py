@@ -1,7 +1,7 @@
 """BPQL's published curves as numbers: reads the mean curves of ``figures/plot.png`` of
 jangwonkim-cocel/BPQL (total delay 9: d_o = 5, d_a = 4) off the image's pixels.
 
-    python recipes/bpql_reference.py PATH/TO/BPQL/figures/plot.png --out results/gym_benchmark/bpql_reference.json
+    python recipes/paper/bpql_reference.py PATH/TO/BPQL/figures/plot.png --out results/gym_benchmark/bpql_reference.json
 
 How it reads: each panel's axes are located by their light-gray grid lines (pixel columns and
 rows that are gray along most of the panel), which give the pixel of every tick; the value

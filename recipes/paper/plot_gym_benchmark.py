@@ -1,16 +1,16 @@
 """BPQL's setting on Gymnasium MuJoCo (total delay 9: d_o = 5, d_a = 4): our learning curves
 beside BPQL's published ones, a table at 50k/100k/150k/200k env steps, and the issue's targets.
 
-    python recipes/plot_gym_benchmark.py                      # results/gym_benchmark -> runs/plots/gym_benchmark/gym_benchmark.{md,png,csv}
-    python recipes/plot_gym_benchmark.py --out results/gym_benchmark       # the committed tables
-    python recipes/plot_gym_benchmark.py --out results/gym_benchmark \
+    python recipes/paper/plot_gym_benchmark.py                # results/gym_benchmark -> runs/plots/gym_benchmark/gym_benchmark.{md,png,csv}
+    python recipes/paper/plot_gym_benchmark.py --out results/gym_benchmark # the committed tables
+    python recipes/paper/plot_gym_benchmark.py --out results/gym_benchmark \
         --arm "orthogonal init=results/gym_benchmark_orthogonal"            # another root's cells beside them
 
 Reads the cells of ``recipes/grid/bpql.yaml`` under ``--cells``
 (``<env id>/d9-o5-jo0-ja0/<algorithm>-s<seed>/metrics.csv``: the mean return of 10
 deterministic episodes every 5k env steps), partial ones included (the table says how many
 seeds reach each step), and BPQL's curves from ``bpql_reference.json``
-(``recipes/bpql_reference.py``: read off their figure's pixels). Curves: mean over seeds with
+(``recipes/paper/bpql_reference.py``: read off their figure's pixels). Curves: mean over seeds with
 the min-max band; BPQL's are dashed. Each ``--arm LABEL=FOLDER`` adds the cells of another
 root (the same grid with one setting changed, such as ``network.init=orthogonal``) as series
 named "<algorithm>, LABEL", with their own rows and target lines.
@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 ENVS = {"InvertedPendulum-v5": [50_000, 100_000, 150_000], "HalfCheetah-v5": [50_000, 100_000, 150_000, 200_000]}
 ALGORITHMS = ["bsac", "sacas", "mapping"]
 LABEL = {"bsac": "BSAC", "sacas": "SACAS (augmented SAC)", "mapping": "Mapping (SAC on the delayed observation)"}
@@ -113,7 +113,7 @@ def main(argv=None) -> dict:
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--cells", type=Path, default=ROOT / "results" / "gym_benchmark", help="the folder of the grid's cells (read)")
     p.add_argument("--reference", type=Path, default=ROOT / "results" / "gym_benchmark" / "bpql_reference.json",
-                   help="BPQL's curves (recipes/bpql_reference.py)")
+                   help="BPQL's curves (recipes/paper/bpql_reference.py)")
     p.add_argument("--out", type=Path, default=Path("runs") / "plots" / "gym_benchmark", help="output folder")
     p.add_argument("--arm", action="append", default=[], metavar="LABEL=FOLDER",
                    help="another root's cells drawn and tabled beside --cells' as '<algorithm>, LABEL' (repeatable)")

@@ -1,9 +1,9 @@
 """Fig. 5 and Fig. 6 from the grid's cells: training curves per scenario, success rates,
 training time, and a markdown table with our reading (computed from it) beside the paper's.
 
-    python recipes/plot_grid.py                                  # the Fig. 5 grid -> runs/plots/fig5/{fig5,fig6}.png, grid.{csv,md}
-    python recipes/plot_grid.py --out results/grid --timing results/grid/training_time.json   # the committed tables
-    python recipes/plot_grid.py --grid long_delay               # another grid config (recipes/grid/long_delay.yaml)
+    python recipes/paper/plot_grid.py                            # the Fig. 5 grid -> runs/plots/fig5/{fig5,fig6}.png, grid.{csv,md}
+    python recipes/paper/plot_grid.py --out results/grid --timing results/grid/training_time.json   # the committed tables
+    python recipes/paper/plot_grid.py --grid long_delay         # another grid config (recipes/grid/long_delay.yaml)
 
 The grid config (``--grid``: a name in recipes/grid/ or a YAML path) gives the cells'
 root, the scenarios, algorithms, seeds and budget that the table, the captions and the

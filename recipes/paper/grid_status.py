@@ -1,10 +1,10 @@
 """Where the grid stands: each cell done / partial (frames) / not started, and the time left.
 
-    python recipes/grid_status.py                    # the Fig. 5 grid (recipes/grid/fig5.yaml) under results/grid
-    python recipes/grid_status.py --grid long_delay  # another grid config: its cells, budget and root
-    git add -f $(python recipes/grid_status.py --finished)   # commit the finished cells' files
-    git add -f $(python recipes/grid_status.py --grid long_delay --all-finished)  # ... of every grid under that root
-    python recipes/grid_status.py --root /tmp/g --seeds 0 --scenarios c-2 r-2 --algorithms bsac sac
+    python recipes/paper/grid_status.py              # the Fig. 5 grid (recipes/grid/fig5.yaml) under results/grid
+    python recipes/paper/grid_status.py --grid long_delay  # another grid config: its cells, budget and root
+    git add -f $(python recipes/paper/grid_status.py --finished)   # commit the finished cells' files
+    git add -f $(python recipes/paper/grid_status.py --grid long_delay --all-finished)  # ... of every grid under that root
+    python recipes/paper/grid_status.py --root /tmp/g --seeds 0 --scenarios c-2 r-2 --algorithms bsac sac
 
 The cells (seeds, scenarios, algorithms), the budget, the root and the number of trainings
 side by side come from the grid config (``--grid``: a name in recipes/grid/ or a YAML

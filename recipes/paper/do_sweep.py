@@ -9,7 +9,7 @@ against d_o).
     for K in 0 1 2 3 4 5 6; do
         python recipes/bsac_freefloating.py delay.obs=$K collector.total_frames=70000 run.out_dir=runs/bsac-d6-do$K-s0
     done
-    python recipes/do_sweep.py runs/bsac-d6-do{0,1,2,3,4,5,6}-s0 --frames 70000 --episodes 100 \
+    python recipes/paper/do_sweep.py runs/bsac-d6-do{0,1,2,3,4,5,6}-s0 --frames 70000 --episodes 100 \
         --seed 31337 --out results/do_sweep
 """
 
@@ -183,7 +183,7 @@ def main(argv=None):
     w.writeheader()
     w.writerows(rows)
     atomic_write_bytes(args.out / "do_sweep.csv", buf.getvalue().encode())
-    command = "python recipes/do_sweep.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    command = "python recipes/paper/do_sweep.py " + " ".join(argv if argv is not None else sys.argv[1:])
     atomic_write_bytes(args.out / "do_sweep.md", markdown(rows, command).encode())
     plot(rows, args.out / "do_sweep.png")
     print(f"wrote {args.out}/do_sweep.csv, do_sweep.md, do_sweep.png")
