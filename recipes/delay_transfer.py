@@ -32,6 +32,7 @@ from torchrl_teleop.evaluation import evaluate
 from torchrl_teleop.files import figure_png, labelled_file
 from torchrl_teleop.policies import load_policy, policy_history
 from torchrl_teleop.scenarios import scenario
+from torchrl_teleop.scenarios import HELD_OUT_SEED
 
 def parse_link(name: str) -> DelayConfig:
     """``c-d`` / ``r-d`` as a :class:`DelayConfig` (:func:`torchrl_teleop.scenarios.scenario`)."""
@@ -107,7 +108,7 @@ def main(argv=None) -> dict:
     p.add_argument("--policy", action="append", required=True, help="LABEL=PATH, repeated")
     p.add_argument("--links", default="c-2,c-3,c-4,c-5,c-6,c-7,c-8,r-4,r-6", help="comma-separated c-<d> / r-<d>")
     p.add_argument("--episodes", type=int, default=100, help='deterministic episodes per policy and link')
-    p.add_argument("--seed", type=int, default=31337, help="the episodes' seed (held out: 31337)")
+    p.add_argument("--seed", type=int, default=HELD_OUT_SEED, help=f"the episodes' seed (held out: {HELD_OUT_SEED})")
     p.add_argument("--threads", type=int, default=1, help='torch threads')
     p.add_argument("--out", type=Path, default=Path("runs/delay_transfer"),
                    help="folder for transfer.json, transfer.md, transfer.png (name results/delay_transfer to update the committed table)")

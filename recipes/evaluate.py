@@ -44,6 +44,8 @@ from torchrl_teleop.evaluation import evaluate
 from torchrl_teleop.files import atomic_write_json
 from torchrl_teleop.policies import check_policy_covers, load_policy
 from torchrl_teleop.policies import export_reference_policy, policy_env
+from torchrl_teleop.scenarios import HELD_OUT_SEED
+from torchrl_teleop.trainers.run_folder import BEST_POLICY_FILE, CHECKPOINT_FILE, POLICY_FILE
 
 
 def parse_args(argv=None):
@@ -54,7 +56,7 @@ def parse_args(argv=None):
                                               "(its policy.pt) or a shipped name (bsac_d6, see --name)")
     src.add_argument("--name", help="a shipped policy by name (torchrl_teleop.pretrained.list_policies())")
     p.add_argument("--episodes", type=int, default=100, help='deterministic episodes')
-    p.add_argument("--seed", type=int, default=0, help="the episodes' seed (held-out results use 31337)")
+    p.add_argument("--seed", type=int, default=0, help=f"the episodes' seed (held-out results use {HELD_OUT_SEED})")
     p.add_argument("--json", metavar="OUT", help="write the result and the link it ran under to OUT")
     p.add_argument("--delay", type=int, help="round trip d = d_o + d_a (default: the policy's)")
     p.add_argument("--obs-delay", type=int, help="d_o (default: the policy's, or d // 2 with --delay)")
@@ -96,17 +98,17 @@ def resolve_policy(policy: str | None, name: str | None) -> str:
         return str(pretrained.results_dir() / f"{key}_policy.pt")
     path = Path(policy)
     if path.is_dir():
-        if (path / "policy.pt").is_file():
+        if (path / POLICY_FILE).is_file():
             print(f"{path} is a run folder: evaluating its policy.pt (the latest; policy_best.pt is the best periodic evaluation)")
-            return str(path / "policy.pt")
+            return str(path / POLICY_FILE)
         raise ValueError(f"{path} is a folder without a policy.pt (a run folder of recipes/bsac_freefloating.py has one "
                          f"once its first evaluation is done)")
     if not path.is_file():
         raise ValueError(f"{policy}: no such policy file. Pass a policy file (a run's policy.pt or policy_best.pt, "
                          f"results/*_policy.pt), a run folder, or a shipped name: {_shipped()}")
-    if path.name == "checkpoint.pt" or _is_checkpoint(path):
-        raise ValueError(f"{path} is a training checkpoint, not a policy file: evaluate {path.parent / 'policy.pt'} "
-                         f"(the latest policy) or {path.parent / 'policy_best.pt'} (the best periodic evaluation)")
+    if path.name == CHECKPOINT_FILE or _is_checkpoint(path):
+        raise ValueError(f"{path} is a training checkpoint, not a policy file: evaluate {path.parent / POLICY_FILE} "
+                         f"(the latest policy) or {path.parent / BEST_POLICY_FILE} (the best periodic evaluation)")
     return str(path)
 
 

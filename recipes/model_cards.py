@@ -24,6 +24,7 @@ from omegaconf import OmegaConf
 # the recipes' own modules (run_folder, train_config, utils) sit beside this file
 from torchrl_teleop.trainers.config import (SCENARIO_DELAYS, DelaySection, TrainConfig, compose_config, flat_config, load_run_config,
                           scenario)
+from torchrl_teleop.trainers.run_folder import CONFIG_FILE
 
 ROOT = Path(__file__).resolve().parents[1]
 CARDS = ROOT / "results" / "model_cards"
@@ -58,8 +59,8 @@ COMMAND = "python recipes/bsac_freefloating.py"
 def stored_config(run: str | Path) -> dict:
     """The run's stored config as a flat ``{hydra.key: value}`` dict."""
     run = ROOT / run
-    if (run / "config.yaml").exists():
-        return flat_config(load_run_config(run / "config.yaml"))
+    if (run / CONFIG_FILE).exists():
+        return flat_config(load_run_config(run / CONFIG_FILE))
     legacy = json.loads((run / "config.json").read_text())
     unknown = sorted(set(legacy) - set(LEGACY_KEYS))
     if unknown:

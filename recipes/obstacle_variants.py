@@ -27,6 +27,8 @@ from torchrl_teleop.files import atomic_write_bytes, atomic_write_json
 from torchrl_teleop.evaluation import evaluate
 from torchrl_teleop.files import figure_png, labelled_file
 from torchrl_teleop.policies import load_policy
+from torchrl_teleop.scenarios import HELD_OUT_SEED
+from torchrl_teleop.trainers.run_folder import CONFIG_FILE
 
 
 def training(meta: dict, path: Path) -> str:
@@ -39,7 +41,7 @@ def training(meta: dict, path: Path) -> str:
             parts.append("ends at contact")
     else:
         parts.append("no obstacles")
-    cfg = path.parent / "config.yaml"
+    cfg = path.parent / CONFIG_FILE
     if cfg.is_file():
         import yaml
 
@@ -92,7 +94,7 @@ def main(argv=None) -> list:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--variant", action="append", required=True, help="LABEL=PATH, repeated")
     p.add_argument("--layouts", default="side,beyond", help='obstacle layouts to evaluate on, comma-separated')
-    p.add_argument("--seeds", default="31337,0", help='evaluation seeds, comma-separated')
+    p.add_argument("--seeds", default=f"{HELD_OUT_SEED},0", help='evaluation seeds, comma-separated')
     p.add_argument("--episodes", type=int, default=100, help='deterministic episodes per variant, layout and seed')
     p.add_argument("--threads", type=int, default=1, help='torch threads')
     p.add_argument("--out", type=Path, default=Path("runs/obstacle_variants"),

@@ -20,6 +20,8 @@ import sys
 
 import numpy as np
 
+from torchrl_teleop.scenarios import HELD_OUT_SEED
+
 POLICIES = ("zero", "random")
 
 
@@ -66,7 +68,7 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--env", default="InvertedPendulum-v5", help="a Gymnasium env id")
     p.add_argument("--episodes", type=int, default=100, help="episodes per policy (default 100)")
-    p.add_argument("--seed", type=int, default=31337, help="episode i resets with seed + i (default 31337)")
+    p.add_argument("--seed", type=int, default=HELD_OUT_SEED, help=f"episode i resets with seed + i (default {HELD_OUT_SEED})")
     p.add_argument("--policies", default=",".join(POLICIES), help=f"comma-separated, of {', '.join(POLICIES)}")
     p.add_argument("--out", default=None, help="write the rows as JSON to this file")
     args = p.parse_args(argv)

@@ -27,6 +27,7 @@ import numpy as np
 import torch
 
 from torchrl_teleop.envs.wrappers import DelayWrapper
+from torchrl_teleop.trainers.run_folder import EVAL_FILE
 
 
 @dataclass
@@ -143,7 +144,7 @@ def train(cfg: Config) -> Path:
     result = {"env_steps": cfg.total_steps, "train_wall_s": wall}
     if cfg.eval_episodes:
         result.update(evaluate(model, cfg, cfg.eval_episodes, seed=10_000 + cfg.seed))
-    (out / "eval.json").write_text(json.dumps(result, indent=2) + "\n")
+    (out / EVAL_FILE).write_text(json.dumps(result, indent=2) + "\n")
     print(f"{cfg.total_steps} env steps in {wall / 60:.1f} min -> {out / 'model.zip'}; {result}")
     return out / "model.zip"
 

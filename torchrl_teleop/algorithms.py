@@ -67,6 +67,9 @@ class AlgorithmSpec:
     delay_free: bool = False
     #: What it is, in one line.
     summary: str = field(default="", compare=False)
+    #: The label where a figure spells the algorithm out (``display_label(name, long=True)``);
+    #: "" for :attr:`label` itself.
+    long_label: str = field(default="", compare=False)
 
     @property
     def bsac_loss(self) -> bool:
@@ -84,9 +87,10 @@ class AlgorithmSpec:
 ALGORITHM_SPECS = {s.name: s for s in (
     AlgorithmSpec("bsac", "BSAC", "augmented", "belief",
                   summary="the actor on the augmented state, the critic on the privileged belief"),
-    AlgorithmSpec("sacas", "SACAS", "augmented", "augmented", summary="SAC on the augmented state (actor and critic)"),
+    AlgorithmSpec("sacas", "SACAS", "augmented", "augmented", summary="SAC on the augmented state (actor and critic)",
+                  long_label="SACAS (augmented SAC)"),
     AlgorithmSpec("mapping", "Mapping", "observation", "observation",
-                  summary="SAC on the latest delayed observation"),
+                  summary="SAC on the latest delayed observation", long_label="Mapping (SAC on the delayed observation)"),
     AlgorithmSpec("sac", "SAC (delay-free)", "observation", "observation", delay_free=True,
                   summary="SAC without the link (the ceiling); deployed on a link as Mapping"),
     AlgorithmSpec("pbsac", "Predictive BSAC", "augmented", "belief", forecast=True,
@@ -122,16 +126,21 @@ def algorithm_spec(algorithm: str) -> AlgorithmSpec:
     return ALGORITHM_SPECS[check_algorithm(algorithm)]
 
 
-def display_label(name: str) -> str:
+def display_label(name: str, long: bool = False) -> str:
     """The label of an algorithm or of a training variant's folder label (``bsac-dr``) in
-    tables and figures; a name the registry does not know is returned as it is.
+    tables and figures; ``long``: the label that spells the algorithm out, where the
+    registry gives one (:attr:`AlgorithmSpec.long_label`). A name the registry does not
+    know is returned as it is.
 
     Example:
         >>> display_label("sac"), display_label("bsac-dr"), display_label("jacobian")
         ('SAC (delay-free)', 'BSAC, fault randomisation', 'jacobian')
+        >>> display_label("sacas", long=True), display_label("bsac", long=True)
+        ('SACAS (augmented SAC)', 'BSAC')
     """
     if name in ALGORITHM_SPECS:
-        return ALGORITHM_SPECS[name].label
+        spec = ALGORITHM_SPECS[name]
+        return (spec.long_label or spec.label) if long else spec.label
     for suffix, text in VARIANT_LABELS.items():
         base = name[: -len(suffix)]
         if name.endswith(suffix) and base in ALGORITHM_SPECS:

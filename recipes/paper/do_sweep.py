@@ -31,6 +31,8 @@ from torchrl_teleop.evaluation import evaluate
 from torchrl_teleop.files import atomic_write_bytes, figure_png
 
 from torchrl_teleop.policies import load_policy
+from torchrl_teleop.scenarios import HELD_OUT_SEED
+from torchrl_teleop.trainers.run_folder import METRICS_FILE, POLICY_FILE, snapshot_path
 
 from torchrl_teleop.files import git_commit  # noqa: E402
 
@@ -46,10 +48,10 @@ def run_policy(run: Path, frames: int | None) -> Path:
     """The run's policy at ``frames`` env steps: its snapshot, or ``policy.pt`` when that
     is the policy at ``frames`` (or when ``frames`` is None)."""
     if frames is not None:
-        snap = run / "snapshots" / f"policy_{frames:08d}.pt"
+        snap = snapshot_path(run, frames)
         if snap.exists():
             return snap
-    final = run / "policy.pt"
+    final = run / POLICY_FILE
     if not final.exists():
         raise FileNotFoundError(f"{run} has no policy.pt (is the training finished?)")
     if frames is not None:
@@ -60,7 +62,7 @@ def run_policy(run: Path, frames: int | None) -> Path:
 
 
 def read_metrics(run: Path) -> list[dict]:
-    path = run / "metrics.csv"
+    path = run / METRICS_FILE
     return list(csv.DictReader(open(path))) if path.exists() else []
 
 
@@ -167,7 +169,7 @@ def main(argv=None):
     p.add_argument("--frames", type=int, default=None,
                    help="evaluate each run's snapshot at this many env steps (default: its final policy)")
     p.add_argument("--episodes", type=int, default=100, help='deterministic episodes per policy')
-    p.add_argument("--seed", type=int, default=31337, help="the episodes' seed (held out: 31337)")
+    p.add_argument("--seed", type=int, default=HELD_OUT_SEED, help=f"the episodes' seed (held out: {HELD_OUT_SEED})")
     p.add_argument("--threads", type=int, default=1, help='torch threads')
     p.add_argument("--out", type=Path, required=True, help="folder for do_sweep.csv, do_sweep.md, do_sweep.png")
     args = p.parse_args(argv)

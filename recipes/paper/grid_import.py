@@ -31,6 +31,7 @@ from torchrl_teleop.files import atomic_torch_save, atomic_write_bytes, atomic_w
 
 from torchrl_teleop.policies import load_policy
 from torchrl_teleop.trainers.config import compose_config, delay_config, run_dir, to_yaml, validate
+from torchrl_teleop.trainers.run_folder import CONFIG_FILE, EVAL_FILE, METRICS_FILE, POLICY_FILE
 
 #: The old flat config's names of the grid's learning keys.
 OLD_NAMES = {
@@ -88,21 +89,21 @@ def main(argv=None):
         raise SystemExit(f"{args.policy}: frames {meta.get('frames')}, algorithm {meta['algorithm']}; the cell needs "
                          f"{budget} frames of {cfg.algorithm}")
     out = run_dir(cfg)
-    if (out / "eval.json").exists():
+    if (out / EVAL_FILE).exists():
         raise SystemExit(f"{out} is finished already")
     out.mkdir(parents=True, exist_ok=True)
-    with open(run / "metrics.csv", newline="") as f:
+    with open(run / METRICS_FILE, newline="") as f:
         rows = [r for r in csv.DictReader(f) if int(float(r["frames"])) <= budget]
     if int(float(rows[-1]["frames"])) != budget:
-        raise SystemExit(f"{run}/metrics.csv has no row at {budget} frames")
+        raise SystemExit(f"{run}/{METRICS_FILE} has no row at {budget} frames")
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=list(rows[0].keys()))
     w.writeheader()
     w.writerows(rows)
-    atomic_write_bytes(out / "metrics.csv", buf.getvalue().encode())
-    atomic_write_bytes(out / "config.yaml", to_yaml(cfg).encode())
+    atomic_write_bytes(out / METRICS_FILE, buf.getvalue().encode())
+    atomic_write_bytes(out / CONFIG_FILE, to_yaml(cfg).encode())
     blob = torch.load(args.policy, map_location="cpu", weights_only=True)  # data only: a crafted pickle cannot run code
-    atomic_torch_save(blob, out / "policy.pt")
+    atomic_torch_save(blob, out / POLICY_FILE)
     t0 = time.time()
     final = evaluate(actor, delay_config(cfg), cfg.algorithm,
                      episodes=cfg.eval.final_episodes, seed=cfg.eval.final_seed, env_kwargs=meta.get("env_kwargs") or {})
@@ -113,7 +114,7 @@ def main(argv=None):
                  config=OmegaConf.to_container(cfg, resolve=True),
                  imported_from={"run": str(run), "policy": str(args.policy), "total_frames": old["total_frames"],
                                 "note": "wall_s is the original run's, trained under another machine load"})
-    atomic_write_json(final, out / "eval.json")
+    atomic_write_json(final, out / EVAL_FILE)
     print(f"{out}: imported from {run}; held-out success {final['success_rate']:.2f} over {final['episodes']} episodes "
           f"(seed {cfg.eval.final_seed}), {time.time() - t0:.0f} s")
 

@@ -19,11 +19,14 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
+from torchrl_teleop._paper import BSAC_SUCCESS  # noqa: E402
+from torchrl_teleop.algorithms import display_label  # noqa: E402
 from torchrl_teleop.files import atomic_write_bytes, figure_png  # noqa: E402
+from torchrl_teleop.trainers.run_folder import METRICS_FILE  # noqa: E402
 
 
 def read_run(run: Path):
-    rows = list(csv.DictReader(open(run / "metrics.csv")))
+    rows = list(csv.DictReader(open(run / METRICS_FILE)))
     cfg = json.loads((run / "config.json").read_text()) if (run / "config.json").exists() else {}
     return rows, cfg
 
@@ -41,8 +44,7 @@ def main(argv=None):
         rows, cfg = read_run(run)
         if not rows:
             continue
-        label = cfg.get("algorithm", run.name)
-        label = {"bsac": "BSAC", "sacas": "SACAS", "mapping": "Mapping", "sac": "SAC (delay-free)"}.get(label, label)
+        label = display_label(cfg.get("algorithm", run.name))
         x = [int(r["frames"]) / 1000 for r in rows]
         snap = run / "snapshot_eval.csv"
         if snap.exists():
@@ -61,7 +63,7 @@ def main(argv=None):
         ax.set_title(title)
         ax.set_xlabel("env steps (thousands)")
         ax.grid(alpha=0.3)
-    axes[0].axhline(0.95, color="grey", ls="--", lw=1, label="paper's BSAC (0.95)")
+    axes[0].axhline(BSAC_SUCCESS, color="grey", ls="--", lw=1, label=f"paper's BSAC ({BSAC_SUCCESS})")
     axes[0].set_ylim(-0.02, 1.02)
     axes[0].legend(loc="lower right", fontsize=8)
     fig.suptitle(args.title)

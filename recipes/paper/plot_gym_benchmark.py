@@ -26,11 +26,13 @@ from pathlib import Path
 
 import numpy as np
 
+from torchrl_teleop.algorithms import display_label
+from torchrl_teleop.trainers.run_folder import EVAL_FILE, METRICS_FILE
+
 
 ROOT = Path(__file__).resolve().parents[2]
 ENVS = {"InvertedPendulum-v5": [50_000, 100_000, 150_000], "HalfCheetah-v5": [50_000, 100_000, 150_000, 200_000]}
 ALGORITHMS = ["bsac", "sacas", "mapping"]
-LABEL = {"bsac": "BSAC", "sacas": "SACAS (augmented SAC)", "mapping": "Mapping (SAC on the delayed observation)"}
 REF_LABEL = {"BPQL": "BPQL", "Augmented SAC": "Augmented SAC", "Delayed-SAC": "Delayed-SAC"}
 LINK = "d9-o5-jo0-ja0"
 SEEDS = [0, 1, 2]
@@ -41,8 +43,8 @@ def curves(root: Path, env_id: str, algorithm: str) -> dict[int, dict[int, float
     a training still running is not drawn or tabled beside finished ones."""
     out = {}
     for seed in SEEDS:
-        path = root / env_id / LINK / f"{algorithm}-s{seed}" / "metrics.csv"
-        if path.exists() and (path.parent / "eval.json").exists():
+        path = root / env_id / LINK / f"{algorithm}-s{seed}" / METRICS_FILE
+        if path.exists() and (path.parent / EVAL_FILE).exists():
             rows = list(csv.DictReader(path.open()))
             out[seed] = {int(r["frames"]): float(r["eval_return"]) for r in rows if r.get("eval_return")}
     return out
@@ -131,7 +133,7 @@ def main(argv=None) -> dict:
     def series(env_id):
         for arm, d in by_arm.items():
             for alg, c in d[env_id].items():
-                yield (LABEL[alg] if not arm else f"{LABEL[alg].split(' (')[0]}, {arm}"), alg, arm, c
+                yield (display_label(alg, long=True) if not arm else f"{display_label(alg)}, {arm}"), alg, arm, c
 
     import matplotlib
 

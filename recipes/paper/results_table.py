@@ -18,27 +18,21 @@ from pathlib import Path
 
 import torch
 
+from torchrl_teleop._paper import FIG5_SUCCESS as PAPER
+from torchrl_teleop.algorithms import display_label
 from torchrl_teleop.env_factory import DelayConfig
-
 from torchrl_teleop.evaluation import evaluate
-
-from torchrl_teleop.files import atomic_write_bytes
-
+from torchrl_teleop.files import atomic_write_bytes, git_commit
 from torchrl_teleop.policies import load_policy
-
-from torchrl_teleop.files import git_commit  # noqa: E402
-
-#: Fig. 5 (constant delay 6) as the paper describes it: BSAC 0.95 (Tables III-X), SACAS
-#: about 0.5, Mapping fails to learn, delay-free SAC the ceiling (no number given).
-PAPER = {"bsac": "0.95", "sacas": "~0.5", "mapping": "~0 (fails to learn)", "sac": "ceiling (not given)"}
-NAMES = {"bsac": "BSAC", "sacas": "SACAS", "mapping": "Mapping", "sac": "SAC, delay-free"}
+from torchrl_teleop.scenarios import HELD_OUT_SEED
+from torchrl_teleop.trainers.run_folder import METRICS_FILE
 
 
 def training_info(run: Path | None, frames: int | None):
     """(env steps, wall-clock minutes) of the training up to ``frames`` from metrics.csv."""
-    if run is None or not (run / "metrics.csv").exists():
+    if run is None or not (run / METRICS_FILE).exists():
         return frames, None
-    rows = list(csv.DictReader(open(run / "metrics.csv")))
+    rows = list(csv.DictReader(open(run / METRICS_FILE)))
     if frames is not None:
         rows = [r for r in rows if int(r["frames"]) <= frames] or rows[:1]
     last = rows[-1]
@@ -50,7 +44,7 @@ def main(argv=None):
     p.add_argument("policies", nargs="+", type=Path, help='policy files, one row each')
     p.add_argument("--runs", nargs="*", type=Path, default=None, help="the run folder of each policy (same order)")
     p.add_argument("--episodes", type=int, default=100, help='deterministic episodes per policy')
-    p.add_argument("--seed", type=int, default=777, help="the episodes' seed (held out: 31337)")
+    p.add_argument("--seed", type=int, default=777, help=f"the episodes' seed (held out: {HELD_OUT_SEED})")
     p.add_argument("--out", required=True, help='the markdown table to write')
     args = p.parse_args(argv)
     torch.set_num_threads(1)
@@ -68,7 +62,7 @@ def main(argv=None):
         steps, minutes = training_info(run, meta.get("frames"))
         cmd = f"`python recipes/evaluate.py {pol} --episodes {args.episodes} --seed {args.seed}`"
         lines.append(
-            f"| {NAMES.get(meta['algorithm'], meta['algorithm'])} | `{pol}` | {'none (delay-free)' if meta['algorithm'] == 'sac' else delay.describe()} | {meta.get('seed', '?')} | "
+            f"| {display_label(meta['algorithm'])} | `{pol}` | {'none (delay-free)' if meta['algorithm'] == 'sac' else delay.describe()} | {meta.get('seed', '?')} | "
             f"{steps:,} | {'' if minutes is None else f'{minutes:.1f} min'} | {res['success_rate']:.2f} | "
             f"{res['steps_mean']:.1f} +/- {res['steps_std']:.1f} | {PAPER.get(meta['algorithm'], '')} | {cmd} |"
         )

@@ -7,6 +7,7 @@ import json
 import pytest
 from pathlib import Path
 from _recipes import load_recipe
+from torchrl_teleop.scenarios import HELD_OUT_SEED
 
 gs = load_recipe("paper/grid_status", "grid_status_newcomer")
 pg = load_recipe("paper/plot_grid", "plot_grid_newcomer")
@@ -16,7 +17,7 @@ def _cell(root, scenario, algorithm, seed, success, frames=(40000, 80000, 120000
     d = root / scenario / f"{algorithm}-s{seed}"
     d.mkdir(parents=True)
     (d / "eval.json").write_text(json.dumps({"success_rate": success, "steps_mean": 60.0, "return_mean": 50.0,
-                                             "frames": frames[-1], "wall_s": 900.0, "episodes": 100, "seed": 31337}))
+                                             "frames": frames[-1], "wall_s": 900.0, "episodes": 100, "seed": HELD_OUT_SEED}))
     with open(d / "metrics.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["frames", "eval_return", "eval_success"])

@@ -4,6 +4,7 @@ the actor itself collects and learns; the average survives a resume."""
 import pytest
 import torch
 from _recipes import SMALL_RUN, load_recipe
+from torchrl_teleop.scenarios import HELD_OUT_SEED
 
 from torchrl_teleop.env_factory import DelayConfig
 
@@ -43,7 +44,7 @@ def test_the_shipped_policy_is_the_average_and_resumes(tmp_path, recipe):
     # ... which moved from the mid-run average towards the actor by (1 - rho) per update
     assert not all(torch.equal(mid["actor_polyak"][k], avg[k]) for k in avg)
     # the final evaluation is that of the shipped average
-    ref = evaluate(actor, DelayConfig(delay=6), "bsac", episodes=2, seed=31337, meta=meta, env_kwargs=meta["env_kwargs"])
+    ref = evaluate(actor, DelayConfig(delay=6), "bsac", episodes=2, seed=HELD_OUT_SEED, meta=meta, env_kwargs=meta["env_kwargs"])
     assert (ref["success_rate"], ref["steps_mean"], ref["return_mean"]) == \
         (final["success_rate"], final["steps_mean"], final["return_mean"])
     # a resume continues the stored average (100 updates at rho = 0.999 keep 0.9 of it), it

@@ -6,6 +6,7 @@ import json
 import pytest
 
 from _recipes import load_recipe
+from torchrl_teleop.scenarios import HELD_OUT_SEED
 
 ec = load_recipe("evaluate_classical")
 
@@ -13,7 +14,7 @@ ec = load_recipe("evaluate_classical")
 def _row(group, case, controller, success, ref=None):
     return {"group": group, "case": case, "controller": controller, "success_rate": success,
             "success_rate_stderr": 0.0, "steps_mean": 40.0, "steps_std": 1.0, "return_mean": 90.0,
-            "us_per_decision": 100.0, "episodes": 100, "seed": 31337, "wall_s": 6.0,
+            "us_per_decision": 100.0, "episodes": 100, "seed": HELD_OUT_SEED, "wall_s": 6.0,
             "bsac_ref_success": ref, "bsac_ref_steps": None if ref is None else 60.0}
 
 

@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from _recipes import load_recipe
+from torchrl_teleop.scenarios import HELD_OUT_SEED
 from torchrl_teleop.envs import OBS_DIM, FreeFloatingEnv
 from torchrl_teleop.env_factory import DelayConfig
 from torchrl_teleop.policies import save_policy
@@ -62,5 +63,5 @@ def test_matrix_covers_refuses_and_resumes(tmp_path, monkeypatch):
     assert calls == []
     dt.main(argv[:5] + ["c-2,c-8,r-4,c-4"] + argv[6:])
     assert len(calls) == 2  # c-4 for each policy
-    with pytest.raises(ValueError, match="episodes=2, seed=31337"):
+    with pytest.raises(ValueError, match=f"episodes=2, seed={HELD_OUT_SEED}"):
         dt.main(argv[:7] + ["3"] + argv[8:])

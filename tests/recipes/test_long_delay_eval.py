@@ -8,6 +8,7 @@ import json
 import pytest
 import torch
 from _recipes import load_recipe
+from torchrl_teleop.scenarios import HELD_OUT_SEED
 
 from torchrl_teleop.envs import FreeFloatingEnv
 from torchrl_teleop.env_factory import DelayConfig, make_env
@@ -56,10 +57,10 @@ def test_evaluate_resume_and_report(tmp_path, monkeypatch):
     # the oracle only where the case is a model parameter; the learned cell everywhere; no unfinished cell
     assert got == {(c, k) for c in ("nominal", "weak0.6", "joint2_T15") for k in ("jacobian", "predictive", "bsac")} \
         | {("weak0.6", "oracle")}
-    assert all(r["episodes"] == 2 and r["seed"] == 31337 for r in rows)
+    assert all(r["episodes"] == 2 and r["seed"] == HELD_OUT_SEED for r in rows)
     # the same contender on the same initial states as evaluate(): identical numbers
     policy, meta = ld.load_policy(root / "c-16" / "bsac-s0" / "policy.pt")
-    ref = ld.evaluate(policy, ld.SCENARIOS["c-16"], "bsac", episodes=2, seed=31337, meta=meta)
+    ref = ld.evaluate(policy, ld.SCENARIOS["c-16"], "bsac", episodes=2, seed=HELD_OUT_SEED, meta=meta)
     row = next(r for r in rows if r["case"] == "nominal" and r["contender"] == "bsac")
     assert row["success_rate"] == round(ref["success_rate"], 4) and row["steps_mean"] == round(ref["steps_mean"], 2)
     # rerun: nothing re-evaluated
@@ -148,7 +149,7 @@ def test_learning_curves_steps_to_and_report(tmp_path):
     row = {c: "" for c in ld.COLUMNS} | {"scenario": "c-64", "case": "nominal", "contender": "predictive",
                                          "success_rate": 1.0, "success_rate_stderr": 0.0, "steps_mean": 97.0,
                                          "steps_std": 1.0, "return_mean": 0.0, "us_per_decision": 5.0,
-                                         "episodes": 2, "seed": 31337, "wall_s": 1.0}
+                                         "episodes": 2, "seed": HELD_OUT_SEED, "wall_s": 1.0}
     ld.write_rows(out / "evaluation.csv", [row])
     ld.main(["report", "--out", str(out), "--policies", str(root)])
     assert "| c-64 | bsac | 0, 1 |" in (out / "long_delay.md").read_text()
@@ -187,7 +188,7 @@ def test_delay_free_sac_ceiling_and_deployed_on_a_link(tmp_path):
                    [("none", "jacobian"), ("none", "sac"), ("c-16", "jacobian"), ("c-16", "predictive"), ("c-16", "sac")]}
     policy, meta = ld.load_policy(cell / "policy.pt")
     for scen in ("none", "c-16"):
-        ref = ld.evaluate(policy, ld.SCENARIOS[scen], "mapping", episodes=2, seed=31337, meta=meta)
+        ref = ld.evaluate(policy, ld.SCENARIOS[scen], "mapping", episodes=2, seed=HELD_OUT_SEED, meta=meta)
         row = next(r for r in rows if (r["scenario"], r["case"], r["contender"]) == (scen, "nominal", "sac"))
         assert row["return_mean"] == round(ref["return_mean"], 2)
     # the delay-free policy's returns differ once its observations are 8 steps late
@@ -200,7 +201,7 @@ def test_delay_free_sac_ceiling_and_deployed_on_a_link(tmp_path):
 def _row(scen, case, contender, success, steps, seed=""):
     return {"scenario": scen, "case": case, "contender": contender, "policy_seed": seed, "success_rate": success,
             "steps_mean": steps, "success_rate_stderr": 0.0, "steps_std": 0.0, "return_mean": 0.0,
-            "us_per_decision": 1.0, "episodes": 100, "seed": 31337, "wall_s": 1.0, "source": ""}
+            "us_per_decision": 1.0, "episodes": 100, "seed": HELD_OUT_SEED, "wall_s": 1.0, "source": ""}
 
 
 def test_targets_best_learned_by_mean_over_seeds_against_the_predictor():

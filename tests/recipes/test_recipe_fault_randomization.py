@@ -6,6 +6,7 @@ from __future__ import annotations
 import pytest
 import torch
 from _recipes import load_recipe
+from torchrl_teleop.scenarios import HELD_OUT_SEED
 
 from torchrl_teleop.env_factory import DelayConfig
 
@@ -43,7 +44,7 @@ def test_training_robots_are_faulty_and_the_evaluation_is_not(tmp_path):
     # ... while the evaluations run on the nominal robot: the final evaluation is that of
     # the policy on the fault-free env
     actor, meta = load_policy(tmp_path / "dr" / "policy.pt")
-    ref = evaluate(actor, DelayConfig(delay=6), "bsac", episodes=2, seed=31337, meta=meta)
+    ref = evaluate(actor, DelayConfig(delay=6), "bsac", episodes=2, seed=HELD_OUT_SEED, meta=meta)
     assert (ref["success_rate"], ref["steps_mean"], ref["return_mean"]) == \
         (dr["success_rate"], dr["steps_mean"], dr["return_mean"])
     assert plain["frames"] == dr["frames"] == 200

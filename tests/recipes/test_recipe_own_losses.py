@@ -8,6 +8,7 @@ import csv
 import pytest
 import torch
 from _recipes import load_recipe, small_run
+from torchrl_teleop.scenarios import HELD_OUT_SEED
 
 from torchrl_teleop.env_factory import DelayConfig
 
@@ -50,7 +51,7 @@ def test_trains_resumes_and_ships_a_policy(tmp_path, recipe, algorithm, terms):
     # the policy that acted is the augmented-state actor, a plain policy file
     actor, meta = load_policy(out / "policy.pt")
     assert meta["algorithm"] == algorithm and meta["in_dim"] == 37 + 4 * 3 + 1
-    res = evaluate(actor, DelayConfig(delay=4), algorithm, episodes=2, seed=31337, meta=meta, env_kwargs=meta["env_kwargs"])
+    res = evaluate(actor, DelayConfig(delay=4), algorithm, episodes=2, seed=HELD_OUT_SEED, meta=meta, env_kwargs=meta["env_kwargs"])
     assert res["success_rate"] == final2["success_rate"] and res["steps_mean"] == final2["steps_mean"]
 
 
@@ -93,14 +94,14 @@ def test_vdpo_reference_policy_is_exported_from_the_checkpoint(tmp_path, recipe,
     delayed = load_policy(out / "policy.pt")[0].state_dict()
     assert not torch.equal(next(iter(delayed.values())), next(iter(got.values())))
     evaluate_recipe = load_recipe("evaluate")
-    res = evaluate_recipe.main([str(out), "--reference", "--episodes", "2", "--seed", "31337"])
+    res = evaluate_recipe.main([str(out), "--reference", "--episodes", "2", "--seed", str(HELD_OUT_SEED)])
     assert res["algorithm"] == "sac" and res["delay"] is None and res["policy"] == str(path)
-    direct = evaluate(actor, DelayConfig(0), "sac", episodes=2, seed=31337, env_kwargs=meta["env_kwargs"])
+    direct = evaluate(actor, DelayConfig(0), "sac", episodes=2, seed=HELD_OUT_SEED, env_kwargs=meta["env_kwargs"])
     assert res["success_rate"] == direct["success_rate"] and res["steps_mean"] == direct["steps_mean"]
     # a run folder one may not write to: the file goes elsewhere, the folder is left as it was
     path.unlink()
     monkeypatch.setattr(evaluate_recipe.os, "access", lambda p, mode: False)
-    again = evaluate_recipe.main([str(out), "--reference", "--episodes", "2", "--seed", "31337"])
+    again = evaluate_recipe.main([str(out), "--reference", "--episodes", "2", "--seed", str(HELD_OUT_SEED)])
     monkeypatch.undo()
     assert not path.exists() and again["policy"].endswith("reference_policy.pt") and again["policy"] != str(path)
     assert again["success_rate"] == res["success_rate"] and again["steps_mean"] == res["steps_mean"]

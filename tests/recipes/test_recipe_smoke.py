@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 import torch
 from _recipes import load_recipe, small_run
+from torchrl_teleop.scenarios import HELD_OUT_SEED
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -36,7 +37,7 @@ def _rows(path):
 def test_recipe_trains_resumes_and_evaluates(tmp_path, algorithm, recipe, evaluate_script, capsys):
     out = tmp_path / "run"
     final = recipe.main([f"algorithm={algorithm}", "collector.total_frames=300", f"run.out_dir={out}", *SMALL])
-    assert final["frames"] == 300 and final["episodes"] == 3 and final["seed"] == 31337
+    assert final["frames"] == 300 and final["episodes"] == 3 and final["seed"] == HELD_OUT_SEED
     rows = _rows(out / "metrics.csv")
     assert [int(r["frames"]) for r in rows] == [150, 300]
     for key in ("eval_success", "loss_qvalue", "loss_actor", "alpha", "fps", "ups"):
