@@ -1,13 +1,19 @@
 """The package's layout rules (CONTRIBUTING.md): the library never imports the recipes, no
-module takes a private name from another of this project's modules, and the library's
-modules import each other without a circle."""
+module takes a private name from another of this project's modules, the library's
+modules import each other without a circle, no script imports another, nothing edits
+``sys.path``, the held-out seed and the run folder's file names have one owner each, the
+training entry point stays short and the package keeps few public flat modules."""
 
 import ast
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[2]
 LIB = ROOT / "torchrl_teleop"
-RECIPE_MODULES = {p.stem for p in (ROOT / "recipes").glob("*.py")}
+#: Every script under recipes/ (its own folder and paper/).
+SCRIPTS = sorted((ROOT / "recipes").rglob("*.py"))
+RECIPE_MODULES = {p.stem for p in SCRIPTS}
 
 
 def _module(path: Path) -> str:
@@ -95,3 +101,73 @@ def test_no_import_circle_in_the_library():
         if m not in state:
             visit(m, [m])
     assert not cycle, cycle
+
+
+def _constants(path: Path):
+    """(line, value) of every constant in the file's code (docstrings and comments are prose)."""
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Constant):
+            yield node.lineno, node.value
+
+
+def test_no_script_imports_another_script():
+    """What two scripts share lives in the package: a script imports the package, never a
+    script beside it (nor one loaded from its path)."""
+    assert {"evaluate_classical", "plot_run", "grid_status"} <= RECIPE_MODULES
+    bad = []
+    for path in SCRIPTS:
+        for mod, _, _ in _imports(path):
+            if mod.split(".")[0] in RECIPE_MODULES | {"recipes", "paper"}:
+                bad.append(f"{path.relative_to(ROOT)} imports {mod}")
+        text = path.read_text()
+        if "spec_from_file_location" in text or "import_module(" in text:
+            bad.append(f"{path.relative_to(ROOT)} loads a module from a path")
+    assert not bad, bad
+
+
+def test_nothing_edits_sys_path():
+    """The package is installed (editable in a checkout); a script or a test finds it, and a
+    test loads a script with tests/_recipes.py. Only tests/conftest.py puts tests/ on the path."""
+    bad = []
+    for path in _files("recipes", "benchmarks", "torchrl_teleop", "tests"):
+        if path == ROOT / "tests" / "conftest.py":
+            continue
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Attribute) and (
+                    (node.attr == "path" and isinstance(node.value, ast.Name) and node.value.id == "sys")
+                    or node.attr == "syspath_prepend"):
+                bad.append(f"{path.relative_to(ROOT)}:{node.lineno}")
+    assert not bad, bad
+
+
+def test_the_held_out_seed_has_one_owner():
+    owner = LIB / "scenarios.py"
+    found = [(p, line) for p in _files("recipes", "torchrl_teleop") for line, v in _constants(p)
+             if v == 31337 and not isinstance(v, bool)]
+    assert [p for p, _ in found if p == owner] == [owner], "scenarios.HELD_OUT_SEED is the owner"
+    assert [f"{p.relative_to(ROOT)}:{line}" for p, line in found if p != owner] == []
+
+
+def test_the_run_folder_file_names_have_one_owner():
+    """``"metrics.csv"`` is named in torchrl_teleop.trainers.run_folder only; the scripts and
+    benchmarks name no run-folder file by its literal either."""
+    owner = LIB / "trainers" / "run_folder.py"
+    bad = [f"{p.relative_to(ROOT)}:{line}" for p in _files("recipes", "benchmarks", "torchrl_teleop")
+           if p != owner for line, v in _constants(p) if v == "metrics.csv"]
+    names = {"metrics.csv", "eval.json", "policy.pt", "checkpoint.pt"}
+    bad += [f"{p.relative_to(ROOT)}:{line} {v}" for p in _files("recipes", "benchmarks")
+            for line, v in _constants(p) if v in names]
+    assert not bad, bad
+
+
+def test_the_training_entry_point_is_short():
+    """The training loop is the package's (torchrl_teleop.trainers); the recipe is a short main."""
+    lines = (ROOT / "recipes" / "bsac_freefloating.py").read_text().splitlines()
+    assert len(lines) <= 120, len(lines)
+
+
+@pytest.mark.xfail(strict=True, reason="policies.py and pretrained.py are to merge into a subpackage; until then "
+                                       "the package has 7 public flat modules")
+def test_few_public_flat_modules():
+    flat = sorted(p.stem for p in LIB.glob("*.py") if not p.stem.startswith("_"))
+    assert len(flat) <= 6, flat

@@ -58,14 +58,13 @@ def test_the_defaults_keep_the_target_critic():
     assert (cfg.optim.crossq, cfg.optim.actor_every, cfg.optim.adam_beta1) == (False, 1, 0.9)
 
 
-def test_the_crossq_preset_is_the_benchmarks_variant(monkeypatch):
+def test_the_crossq_preset_is_the_benchmarks_variant():
     """+preset=crossq trains what docs/benchmarks.md measured as "crossq_p" (CrossQ with the
     Polyak-averaged actor), and +preset=paper the recipe's defaults."""
-    from _recipes import ROOT
+    from _recipes import load_benchmark
     from torchrl_teleop.trainers.config import compose_config, validate
 
-    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
-    from training_efficiency import VARIANTS
+    VARIANTS = load_benchmark("training_efficiency").VARIANTS
 
     preset = validate(compose_config(["+preset=crossq"]))
     variant = validate(compose_config(VARIANTS["crossq_p"]))
