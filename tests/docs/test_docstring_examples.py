@@ -46,6 +46,8 @@ WITH_EXAMPLES = {
     "torchrl_teleop.transforms.action_delay",
     "torchrl_teleop.transforms.augment_state",
     "torchrl_teleop.transforms.faults",
+    "torchrl_teleop.transforms.fault_suite",
+    "torchrl_teleop.evaluation",
     "torchrl_teleop.transforms.observation_delay",
     "torchrl_teleop._moved",
     "torchrl_teleop.modules",
