@@ -7,16 +7,17 @@ import json
 import pytest
 from pathlib import Path
 from _recipes import load_recipe
+from torchrl_teleop.scenarios import HELD_OUT_SEED
 
-gs = load_recipe("grid_status", "grid_status_newcomer")
-pg = load_recipe("plot_grid", "plot_grid_newcomer")
+gs = load_recipe("paper/grid_status", "grid_status_newcomer")
+pg = load_recipe("paper/plot_grid", "plot_grid_newcomer")
 
 
 def _cell(root, scenario, algorithm, seed, success, frames=(40000, 80000, 120000)):
     d = root / scenario / f"{algorithm}-s{seed}"
     d.mkdir(parents=True)
     (d / "eval.json").write_text(json.dumps({"success_rate": success, "steps_mean": 60.0, "return_mean": 50.0,
-                                             "frames": frames[-1], "wall_s": 900.0, "episodes": 100, "seed": 31337}))
+                                             "frames": frames[-1], "wall_s": 900.0, "episodes": 100, "seed": HELD_OUT_SEED}))
     with open(d / "metrics.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["frames", "eval_return", "eval_success"])
@@ -30,8 +31,10 @@ def test_grid_config_reads_the_sweep():
     assert g["seeds"] == [0, 1, 2] and g["total_frames"] == 120_000 and g["root"] == "results/long_delay"
     f = gs.grid_config("fig5")
     assert len(f["scenarios"]) == 8 and f["algorithms"] == ["bsac", "sacas", "mapping"] and f["total_frames"] == 70_000
-    with pytest.raises(SystemExit, match=r"allowed values: \[.*'fig5', 'long_delay'"):
+    with pytest.raises(ValueError, match=r"allowed values: \[.*'fig5', 'long_delay'"):
         gs.grid_config("fig6")
+    with pytest.raises(SystemExit, match=r"--grid fig6: no grid config at .* allowed values: \[.*'fig5', 'long_delay'"):
+        gs.main(["--grid", "fig6"])
 
 
 def test_a_fault_randomised_grid_names_its_run_folders():
