@@ -45,6 +45,7 @@ from torchrl_teleop.files import atomic_write_json
 from torchrl_teleop.policies import check_policy_covers, load_policy
 from torchrl_teleop.policies import export_reference_policy, policy_env
 from torchrl_teleop.scenarios import HELD_OUT_SEED
+from torchrl_teleop.trainers.checkpoint import is_checkpoint
 from torchrl_teleop.trainers.run_folder import BEST_POLICY_FILE, CHECKPOINT_FILE, POLICY_FILE
 
 
@@ -106,18 +107,10 @@ def resolve_policy(policy: str | None, name: str | None) -> str:
     if not path.is_file():
         raise ValueError(f"{policy}: no such policy file. Pass a policy file (a run's policy.pt or policy_best.pt, "
                          f"results/*_policy.pt), a run folder, or a shipped name: {_shipped()}")
-    if path.name == CHECKPOINT_FILE or _is_checkpoint(path):
+    if path.name == CHECKPOINT_FILE or is_checkpoint(path):
         raise ValueError(f"{path} is a training checkpoint, not a policy file: evaluate {path.parent / POLICY_FILE} "
                          f"(the latest policy) or {path.parent / BEST_POLICY_FILE} (the best periodic evaluation)")
     return str(path)
-
-
-def _is_checkpoint(path: Path) -> bool:
-    try:
-        blob = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception:
-        return False
-    return isinstance(blob, dict) and str(blob.get("format", "")).startswith("torchrl-teleop-checkpoint")
 
 
 def task_differences(meta: dict, env_kwargs: dict) -> list[str]:

@@ -30,7 +30,7 @@ from tensordict import TensorDict
 from torchrl_teleop.policies import check_tensors
 from torchrl_teleop.trainers.memory import buffer_bytes, check_memory
 
-__all__ = ["CHECKPOINT_FORMAT", "apply_checkpoint", "load_checkpoint", "row_specs", "save_checkpoint"]
+__all__ = ["CHECKPOINT_FORMAT", "apply_checkpoint", "is_checkpoint", "load_checkpoint", "row_specs", "save_checkpoint"]
 
 #: The ``format`` field of every checkpoint this trainer writes and reads.
 CHECKPOINT_FORMAT = "torchrl-teleop-checkpoint/2"
@@ -51,6 +51,16 @@ def save_checkpoint(path, *, loss, optimizer, rb, frames: int, updates: int, ela
                        "frames": frames, "updates": updates, "elapsed": elapsed, "buffer": buf,
                        "buffer_cursor": int(rb.writer.state_dict()["_cursor"]), "torch_rng": torch.get_rng_state(),
                        **(extra or {})}, path)
+
+
+def is_checkpoint(path) -> bool:
+    """Whether ``path`` holds a checkpoint of this trainer (of any format version): a file a
+    user may pass where a policy file is expected."""
+    try:
+        blob = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception:
+        return False
+    return isinstance(blob, dict) and str(blob.get("format", "")).startswith(CHECKPOINT_FORMAT.rpartition("/")[0])
 
 
 def load_checkpoint(path: Path) -> dict:
