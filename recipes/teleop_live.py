@@ -64,6 +64,11 @@ def parse_args(argv=None):
     p.add_argument("--trace-stride", type=int, default=250,
                    help="episode i replays the trace from row i * stride (default 250)")
     p.add_argument("--host", default="127.0.0.1", help="the address the three processes bind to")
+    p.add_argument("--key-file", help="the run's key (64 hex digits), read by each process; default: a fresh key "
+                                      "per run (torchrl_teleop.link.keys)")
+    p.add_argument("--watchdog", default="3",
+                   help="the robot's command watchdog: zero torque once the held command is this many steps past "
+                        "due (an integer >= 0), or 'off' (default 3)")
     p.add_argument("--no-paired", action="store_true", help="the relay draws its own jitter and loss")
     p.add_argument("--compare", action="store_true", help="also run the in-process evaluation on the same states")
     p.add_argument("--json", metavar="OUT", help="write the result to OUT (atomically)")
@@ -90,9 +95,13 @@ def make_trace(out: str, n: int = 12500, seed: int = 0, base_ms: float = 80.0, s
 def build_link(args) -> LinkConfig:
     blackout = tuple(int(x) for x in args.blackout.split(",")) if args.blackout else None
     trace = load_trace(args.trace_down) if args.trace_down else None
+    watchdog = getattr(args, "watchdog", "3")
+    if watchdog != "off" and not (watchdog.isdigit() and int(watchdog) <= 10_000):
+        raise ValueError(f"--watchdog={watchdog!r} must be an integer in [0, 10000] (control steps past due) or 'off'")
     link = LinkConfig.named(args.link, loss=args.loss, uplink_loss=args.uplink_loss, blackout=blackout,
                             trace_ms=trace, trace_stride=args.trace_stride if trace else 0,
-                            time_scale=args.time_scale, seed=args.seed)
+                            time_scale=args.time_scale, seed=args.seed,
+                            watchdog=None if watchdog == "off" else int(watchdog))
     for d in (link.downlink, link.uplink):
         d.reorder, d.duplicate = args.reorder, args.duplicate
     return link
@@ -131,6 +140,14 @@ def report(res: dict) -> None:
         whole = sum(e["on_model_steps"] == e["steps"] for e in kept)
         print(f"episodes on the model's ticks throughout (every packet used at the tick the transforms say): "
               f"{whole} of {len(kept)}")
+    wd = res.get("watchdog") or {}
+    if wd.get("command_limit_steps") is None:
+        print("command watchdog: off")
+    else:
+        flagged = wd["episodes"]
+        print(f"command watchdog (zero torque once the held command is older than {wd['command_limit_steps']} "
+              f"steps): {wd['steps']} steps in {len(flagged)} episodes"
+              + (f" -- WATCHDOG EVENTS in episodes {flagged}" if flagged else ""))
     for name in ("downlink", "uplink"):
         d = res[name]
         print(f"{name}: sent {d['sent']}, delivered {d['delivered']}, late {d['late']}, lost {d['lost']}, "
@@ -323,8 +340,9 @@ def main(argv=None) -> dict:
 
     def progress(rec):
         if not args.quiet:
-            print(f"  episode {rec['episode']}: {'success' if rec['success'] else 'failure'} in {rec['steps']} steps",
-                  flush=True)
+            dog = f" (watchdog: {rec['watchdog_steps']} steps of zero torque)" if rec.get("watchdog_steps") else ""
+            print(f"  episode {rec['episode']}: {'success' if rec['success'] else 'failure'} in {rec['steps']} steps"
+                  f"{dog}", flush=True)
 
     def on_term(signum, frame):  # a kill (SIGTERM) stops the three processes as Ctrl-C does
         raise KeyboardInterrupt
@@ -332,7 +350,8 @@ def main(argv=None) -> dict:
     signal.signal(signal.SIGTERM, on_term)
     try:
         res = run_live(args.policy, link, episodes=args.episodes, seed=args.seed, max_steps=args.max_steps,
-                       env_kwargs=env_kwargs, host=args.host, paired=not args.no_paired, progress=progress)
+                       env_kwargs=env_kwargs, host=args.host, paired=not args.no_paired, progress=progress,
+                       key_file=args.key_file)
     except KeyboardInterrupt:
         print("interrupted: the three processes were stopped", file=sys.stderr)
         raise SystemExit(130) from None

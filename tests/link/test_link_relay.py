@@ -14,8 +14,12 @@ from torchrl_teleop.link import Direction, LinkConfig, paired_draws
 from torchrl_teleop.link._net import Inbox, Sender, bind_udp, now
 from torchrl_teleop.link.agent import HoldLast
 from torchrl_teleop.link.inprocess import in_process_env
-from torchrl_teleop.link.packets import COMMAND, HELLO, TELEMETRY, Validator, encode, Packet
+from torchrl_teleop.link.packets import (
+    AGENT, COMMAND, RELAY, ROBOT, TELEMETRY, Validator, encode, Packet,
+)
 from torchrl_teleop.link.relay import Shaper, relay_main
+
+KEY = bytes(range(32))
 
 
 @pytest.mark.parametrize("scale", [1.0, 0.25, 2.0])
@@ -95,9 +99,9 @@ def test_paired_draws_are_the_in_process_realisation(name, kw):
     assert torch.equal(in_proc, _model_ages(link, episodes, steps))
 
 
-def _relay_thread(link, token):
+def _relay_thread(link, key=KEY):
     events, stop = queue.Queue(), threading.Event()
-    th = threading.Thread(target=relay_main, args=({"link": link, "token": token}, events, stop), daemon=True)
+    th = threading.Thread(target=relay_main, args=({"link": link, "key": key}, events, stop), daemon=True)
     th.start()
     who, what, ports = events.get(timeout=10)
     assert (who, what) == ("relay", "ready")
@@ -106,24 +110,26 @@ def _relay_thread(link, token):
 
 
 def test_relay_over_sockets_never_releases_early_and_survives_garbage():
-    token = 77
     link = LinkConfig(Direction(2), Direction(1, jitter=2), time_scale=2.0, seed=0)  # T = 80 ms
     T = link.period
-    th, events, stop, ports = _relay_thread(link, token)
+    th, events, stop, ports = _relay_thread(link)
     robot, agent = bind_udp(), bind_udp()
     try:
-        to_relay_r = Sender(robot, token, tuple(ports["robot"]))
-        to_relay_a = Sender(agent, token, tuple(ports["agent"]))
-        inbox_a = Inbox(agent, Validator(token), "robot")
-        inbox_r = Inbox(robot, Validator(token), "agent")
-        to_relay_r.send(HELLO, 0, 0)
-        to_relay_a.send(HELLO, 0, 0)
-        garbage = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        for raw in (b"", b"junk", encode(Packet(TELEMETRY, token + 1, 1, 0, 0, 0.0, (1.0,))), b"TLNK" + bytes(60)):
-            garbage.sendto(raw, tuple(ports["robot"]))
-            garbage.sendto(raw, tuple(ports["agent"]))
+        to_relay_r = Sender(robot, KEY, ROBOT, tuple(ports["robot"]))
+        to_relay_a = Sender(agent, KEY, AGENT, tuple(ports["agent"]))
+        inbox_a = Inbox(agent, Validator(KEY, me=AGENT, peer=ROBOT, address=ports["agent"]), "robot")
+        inbox_r = Inbox(robot, Validator(KEY, me=ROBOT, peer=AGENT, address=ports["robot"]), "agent")
+        to_relay_r.hello()
+        to_relay_a.hello()
         import time
 
+        time.sleep(0.2)
+        garbage = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        other = bytes(range(1, 33))
+        for raw in (b"", b"junk", encode(Packet(TELEMETRY, 1, 0, 0, 0.0, (1.0,), ROBOT, RELAY), other),
+                    b"TLNK" + bytes(60)):
+            garbage.sendto(raw, tuple(ports["robot"]))
+            garbage.sendto(raw, tuple(ports["agent"]))
         time.sleep(0.2)
         t0 = now() + 0.1
         sent = []
@@ -155,5 +161,5 @@ def test_relay_over_sockets_never_releases_early_and_survives_garbage():
     used += [math.ceil((up[k] - t0) / T - 1e-9) == k + log[("up", k)] for k, _, _ in sent]
     assert sum(used) >= 0.9 * len(used)  # the tick the model says (a heavily loaded host may miss a few)
     bad = final["dropped_bad"]
-    assert sum(bad["robot"].values()) == 4 and sum(bad["agent"].values()) == 4
-    assert bad["robot"].get("foreign_token") == 1 and bad["robot"].get("truncated") == 2
+    # From another address than the pinned endpoint's, whatever they hold.
+    assert bad["robot"] == {"wrong_address": 4} and bad["agent"] == {"wrong_address": 4}

@@ -16,34 +16,85 @@ import threading
 import time
 from collections import deque
 
-from .packets import Packet, Validator, encode
+from .packets import HELLO, RELAY, Packet, Validator, encode
 
 LOOPBACK = "127.0.0.1"
 now = time.monotonic
 #: Linux's SO_TIMESTAMPNS (= SCM_TIMESTAMPNS): the kernel stamps each datagram's arrival.
 _SO_TIMESTAMPNS = 35
+#: Linux's SO_RXQ_OVFL: each datagram carries the count of datagrams the kernel dropped
+#: on the socket so far because its receive queue was full.
+_SO_RXQ_OVFL = 40
+_ANC_SPACE = socket.CMSG_SPACE(16) + socket.CMSG_SPACE(4)
 
 
-def bind_udp(host: str = LOOPBACK, port: int = 0) -> socket.socket:
-    """A UDP socket bound to ``host:port`` (loopback and a free port by default)."""
+def bind_udp(host: str = LOOPBACK, port: int = 0, rcvbuf: int = 1 << 20) -> socket.socket:
+    """A UDP socket bound to ``host:port`` (loopback and a free port by default)
+    that counts the datagrams its full receive queue drops (:func:`recv`)."""
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, rcvbuf)
+    try:
+        s.setsockopt(socket.SOL_SOCKET, _SO_RXQ_OVFL, 1)
+    except OSError:
+        pass  # not Linux: overflows are not counted
     s.bind((host, port))
     return s
 
 
-class Sender:
-    """Stamps and sends packets of one endpoint: its sequence numbers and the counts per kind."""
+def recv(sock: socket.socket, validator: Validator):
+    """One datagram: ``(raw, sender address, arrival time on the monotonic clock)``.
+    The arrival time is the kernel's receive stamp where there is one (so a
+    receiver that was descheduled still sees when the datagram came), else the
+    time it was read. The kernel's count of datagrams dropped for a full
+    receive queue is written to ``validator.dropped["rx_overflow"]``."""
+    raw, anc, _, addr = sock.recvmsg(65536, _ANC_SPACE)
+    t_mono, t_real = now(), time.time()
+    t = t_mono
+    for level, kind, data in anc:
+        if level != socket.SOL_SOCKET:
+            continue
+        if kind == _SO_TIMESTAMPNS and len(data) >= 16:
+            sec, nsec = struct.unpack("qq", data[:16])
+            t = min(t_mono - (t_real - (sec + nsec * 1e-9)), t_mono)
+        elif kind == _SO_RXQ_OVFL and len(data) >= 4:
+            (n,) = struct.unpack("I", data[:4])
+            if n > validator.dropped.get("rx_overflow", 0):
+                validator.dropped["rx_overflow"] = n
+    return raw, addr, t
 
-    def __init__(self, sock: socket.socket, token: int, dest):
-        self.sock, self.token, self.dest = sock, token, dest
+
+def hello_payload(sock: socket.socket) -> tuple:
+    """The address ``sock`` is bound to, as a HELLO's three float32-exact values
+    (the host's two 16-bit halves and the port): the relay pins the sender to
+    the address its authenticated HELLO declares."""
+    host, port = sock.getsockname()[:2]
+    ip = struct.unpack("!I", socket.inet_aton(host))[0]
+    return (float(ip >> 16), float(ip & 0xFFFF), float(port))
+
+
+def hello_address(payload) -> tuple:
+    """The ``(host, port)`` of a HELLO's payload (see :func:`hello_payload`)."""
+    hi, lo, port = (int(v) for v in payload)
+    return socket.inet_ntoa(struct.pack("!I", ((hi & 0xFFFF) << 16) | (lo & 0xFFFF))), port
+
+
+class Sender:
+    """Stamps, authenticates and sends the packets of one endpoint (``origin``)
+    to the relay: its sequence numbers and the counts per kind."""
+
+    def __init__(self, sock: socket.socket, key: bytes, origin: int, dest):
+        self.sock, self.key, self.origin, self.dest = sock, key, origin, dest
         self.seq = 0
         self.sent: dict = {}
+
+    def hello(self) -> float:
+        """Sends a HELLO declaring this endpoint's address (see :func:`hello_payload`)."""
+        return self.send(HELLO, 0, 0, hello_payload(self.sock))
 
     def send(self, kind: int, episode: int, step: int, payload=(), send_time: float | None = None) -> float:
         self.seq += 1
         t = now() if send_time is None else send_time
-        raw = encode(Packet(kind, self.token, self.seq, episode, step, t, tuple(payload)))
+        raw = encode(Packet(kind, self.seq, episode, step, t, tuple(payload), self.origin, RELAY), self.key)
         try:
             self.sock.sendto(raw, self.dest)
         except OSError:
@@ -75,31 +126,15 @@ class Inbox:
         self.thread = threading.Thread(target=self._run, name=f"inbox-{stream}", daemon=True)
         self.thread.start()
 
-    def _recv(self):
-        """One datagram and its arrival time on the monotonic clock: the kernel's
-        receive stamp where there is one (so a receiver that was descheduled
-        still sees when the datagram came), else the time it was read."""
-        if not self.kernel_stamps:
-            raw, _ = self.sock.recvfrom(65536)
-            return raw, now()
-        raw, anc, _, _ = self.sock.recvmsg(65536, socket.CMSG_SPACE(16))
-        t_mono, t_real = now(), time.time()
-        for level, kind, data in anc:
-            if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(data) >= 16:
-                sec, nsec = struct.unpack("qq", data[:16])
-                stamped = t_mono - (t_real - (sec + nsec * 1e-9))
-                return raw, min(stamped, t_mono)
-        return raw, t_mono
-
     def _run(self):
         while not self.closed:
             try:
-                raw, t = self._recv()
+                raw, addr, t = recv(self.sock, self.validator)
             except socket.timeout:
                 continue
             except OSError:
                 break
-            p = self.validator.check(raw, stream=self.stream)
+            p = self.validator.check(raw, addr)
             if p is None:
                 continue
             with self.cond:

@@ -17,6 +17,13 @@ At every tick ``tau_t`` of an episode the agent
 A decision that reaches the robot after its tick is simply not applied there
 (the robot holds the last command it has), as on a real link.
 
+The agent accepts only datagrams from the relay's address, authenticated
+under the run's key and addressed to it (:mod:`~torchrl_teleop.link.packets`);
+telemetry of the wrong size or stamped with a tick not yet reached, and an
+episode offer whose start, period or length is not the link's, are dropped and
+counted. A re-offered episode (the acknowledgement came late) restarts the
+episode in a loop, never by recursion, at most :data:`MAX_REOFFERS` times.
+
 Example (the augmented state of the shipped c-6 policy, from held telemetry):
     >>> import torch
     >>> from torchrl_teleop.link.agent import AugmentedStateBuilder
@@ -40,12 +47,19 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import Compose, EnvBase, TransformedEnv
 
 from ._net import Inbox, Sender, Watchdog, bind_udp, now
-from .packets import BYE, COMMAND, END, EPISODE, HELLO, TELEMETRY, ACK, Validator
+from .keys import resolve_key
+from .packets import AGENT, BYE, COMMAND, END, EPISODE, ROBOT, TELEMETRY, ACK, Validator
 
-__all__ = ["AugmentedStateBuilder", "HoldLast", "agent_main", "make_controller"]
+__all__ = ["AugmentedStateBuilder", "HoldLast", "MAX_REOFFERS", "Reoffered", "agent_main", "check_offer", "make_controller",
+           "run_offers"]
 
 #: The predictive controller's tuned gains (results/classical/tuning.json).
 PREDICTIVE_GAINS = {"gain": 3.0, "vmax": 0.5, "kd": 6.0}
+#: How many times in a row one episode may be re-offered before the agent gives it up.
+MAX_REOFFERS = 100
+#: The longest lead (s) and episode (steps) an offer may announce.
+MAX_LEAD_S, MAX_EPISODE_STEPS = 60.0, 1_000_000
+OBS_DIM = 37
 
 
 class HoldLast:
@@ -243,6 +257,7 @@ def agent_main(cfg: dict, events, stop_event) -> None:
     """Entry point of the agent process (see the module docstring)."""
     torch.set_num_threads(1)
     watch = Watchdog(stop_event)
+    key, _ = resolve_key(cfg.get("key"), cfg.get("key_file"))
     link = cfg["link"]
     ctrl = make_controller(cfg["policy"], link)
     uplink_lag = link.uplink.step_range(link.T_m)[1]
@@ -250,34 +265,42 @@ def agent_main(cfg: dict, events, stop_event) -> None:
     if ctrl.in_key == "augmented":
         builder = AugmentedStateBuilder(ctrl.history, uplink_lag, ctrl.age_scale)
     sock = bind_udp(cfg.get("host", "127.0.0.1"), cfg.get("port", 0))
-    validator = Validator(cfg["token"])
+    relay = tuple(cfg["relay"])
+    validator = Validator(key, me=AGENT, peer=ROBOT, sizes={TELEMETRY: OBS_DIM}, address=relay)
     inbox = Inbox(sock, validator, "robot")
-    out = Sender(sock, cfg["token"], tuple(cfg["relay"]))
+    out = Sender(sock, key, AGENT, relay)
     record = cfg.get("record", False)
     # Warm up the policy and the state builder (first calls allocate).
     if builder is not None:
-        x = builder.reset(torch.zeros(37), 1)
+        x = builder.reset(torch.zeros(OBS_DIM), 1)
         for _ in range(3):
-            x = builder.step(ctrl.act(x), torch.zeros(37), 2)
+            x = builder.step(ctrl.act(x), torch.zeros(OBS_DIM), 2)
     else:
-        ctrl.act(torch.zeros(37))
+        ctrl.act(torch.zeros(OBS_DIM))
     events.put(("agent", "ready", {"controller": ctrl.name, "history": ctrl.history, **ctrl.info}))
     last_hello = 0.0
     try:
         while not watch():
             if now() - last_hello > 0.2:
-                out.send(HELLO, 0, 0)
+                out.hello()
                 last_hello = now()
             offers = inbox.take_until(now(), kinds=(EPISODE, BYE))
             offer = None
             for _, p in offers:
                 if p.kind == BYE:
                     return
+                if check_offer(p, link) is None:
+                    validator.dropped["bad_offer"] += 1
+                    continue
                 offer = p
             if offer is None:
                 inbox.wait(0.05)
                 continue
-            rec = _episode(offer, inbox, out, ctrl, builder, link, cfg, watch, record)
+
+            def episode(p):
+                return _episode(p, inbox, out, ctrl, builder, link, cfg, watch, record)
+
+            rec = run_offers(offer, episode)
             if rec is not None:
                 events.put(("agent", "episode", rec))
     except KeyboardInterrupt:
@@ -288,17 +311,78 @@ def agent_main(cfg: dict, events, stop_event) -> None:
         sock.close()
 
 
-def _ack(out, p):
-    out.send(ACK, p.episode, p.step)
+def check_offer(p, link) -> tuple | None:
+    """``(episode, t0, T, max_steps)`` of an episode offer ``p``, or None when
+    what it announces is not a start this agent can keep: a lead (s) outside
+    ``(0, MAX_LEAD_S]``, a period other than the link's, or a length outside
+    ``[1, MAX_EPISODE_STEPS]`` steps.
+
+    Example:
+        >>> from torchrl_teleop.link import LinkConfig
+        >>> from torchrl_teleop.link.packets import EPISODE, Packet
+        >>> link = LinkConfig.named("c-6")
+        >>> check_offer(Packet(EPISODE, 1, 2, 1, 100.0, (0.3, 0.04, 250.0)), link)
+        (2, 100.3, 0.04, 250)
+        >>> check_offer(Packet(EPISODE, 1, 2, 1, 100.0, (1e9, 0.04, 250.0)), link) is None
+        True
+    """
+    if len(p.payload) != 3:
+        return None
     lead, T, max_steps = p.payload
-    return p.episode, p.send_time + lead, T, int(max_steps)
+    if not (0.0 < lead <= MAX_LEAD_S) or abs(T - link.period) > 1e-6 * link.period \
+            or not (1 <= max_steps <= MAX_EPISODE_STEPS) or max_steps != int(max_steps):
+        return None
+    return p.episode, p.send_time + lead, link.period, int(max_steps)
+
+
+class Reoffered(Exception):
+    """An episode's offer came again (the acknowledgement was late): restart on it."""
+
+    def __init__(self, offer):
+        super().__init__()
+        self.offer = offer
+
+
+def run_offers(offer, episode, max_reoffers: int = MAX_REOFFERS):
+    """Runs ``episode(offer)`` and, each time it is re-offered (it raises with
+    the new offer), again on the new offer: a loop, not a recursion, of at most
+    ``max_reoffers`` restarts; then the episode is given up (None), and the
+    next offer starts afresh. The record says how many re-offers it took
+    (``"reoffers"``).
+
+    Example (an episode acknowledged late twice, then run):
+        >>> offers = iter([1, 2])
+        >>> def episode(p):
+        ...     nxt = next(offers, None)
+        ...     if nxt is not None:
+        ...         raise Reoffered(nxt)
+        ...     return {"offer": p}
+        >>> run_offers(0, episode)
+        {'offer': 2, 'reoffers': 2}
+    """
+    for n in range(max_reoffers + 1):
+        try:
+            rec = episode(offer)
+        except Reoffered as again:
+            offer = again.offer
+            continue
+        if rec is not None:
+            rec["reoffers"] = n
+        return rec
+    return None
+
+
+def _ack(out, p, link):
+    out.send(ACK, p.episode, p.step)
+    return check_offer(p, link)
 
 
 def _episode(offer, inbox, out, ctrl, builder, link, cfg, watch, record):
-    """Runs one episode from its offer until the robot's END; its log."""
-    ep, t0, T, max_steps = _ack(out, offer)
-    hold = HoldLast(initial=[0.0] * 37)
-    counts = {"delivered": 0, "late": 0, "expired": 0}
+    """Runs one episode from its offer until the robot's END; its log (raises
+    :class:`Reoffered` when the robot offers the episode again)."""
+    ep, t0, T, max_steps = _ack(out, offer, link)
+    hold = HoldLast(initial=[0.0] * OBS_DIM)
+    counts = {"delivered": 0, "late": 0, "expired": 0, "future": 0}
     arrivals, latency, lateness, sent_steps = [], [], [], []
     commands = []
     prev = None
@@ -311,9 +395,12 @@ def _episode(offer, inbox, out, ctrl, builder, link, cfg, watch, record):
             for _, p in inbox.take_until(now(), kinds=(EPISODE, END, BYE)):
                 if p.kind == BYE:
                     return None
+                if p.kind == EPISODE and check_offer(p, link) is None:
+                    inbox.validator.dropped["bad_offer"] += 1
+                    continue
                 if p.kind == EPISODE and p.episode == ep:
                     # The robot re-offered (our ack came late): restart on the new start time.
-                    return _episode(p, inbox, out, ctrl, builder, link, cfg, watch, record)
+                    raise Reoffered(p)
                 if p.kind == EPISODE and p.episode > ep:
                     with inbox.cond:
                         inbox.queue.appendleft((now(), p))
@@ -332,6 +419,9 @@ def _episode(offer, inbox, out, ctrl, builder, link, cfg, watch, record):
         for arr, p in inbox.take_until(tau, kinds=(TELEMETRY,)):
             if p.episode != ep:
                 counts["expired"] += 1
+                continue
+            if p.step >= t or p.step < 0:  # stamped with a tick the robot has not reached
+                counts["future"] += 1
                 continue
             arrivals.append((p.step, t, arr - p.send_time))
             if hold.offer(p.step, p.payload):

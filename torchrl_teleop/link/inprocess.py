@@ -8,6 +8,11 @@ one batch seeded with ``seed``, under the transforms that simulate the link
 ``evaluation.evaluate`` does; for a link that ``DelayConfig`` describes, its
 result is ``evaluation.evaluate``'s (``tests/link/test_link_agent.py`` checks it).
 
+The robot's command watchdog (:attr:`~torchrl_teleop.link.model.LinkConfig.watchdog`)
+is modelled too: the uplink's ActionDelay applies zero torque while the
+command it holds is older than ``link.command_limit`` steps, as the live robot
+does, and the result counts those steps per episode (``"watchdog_steps"``).
+
 A policy whose window ``K`` is shorter than the link needs (the shipped c-6
 policy, ``K = 6``, under r-6, which needs 9) is refused by AugmentState. It can
 still be run, as the live agent runs it: the augmented state is then built by
@@ -96,17 +101,27 @@ def in_process_evaluate(policy: str, link: LinkConfig, episodes: int = 20, seed:
     module = ctrl.module
     if wrap:
         module = HeldStatePolicy(ctrl.module, ctrl.history, uplink_lag, ctrl.age_scale, env.batch_size)
+    dogs = [t for t in env.transform if getattr(t, "fired_log", False) is None]
+    for t in dogs:
+        t.fired_log = []
     try:
         torch.manual_seed(seed)
         with set_exploration_type(ExplorationType.DETERMINISTIC):
             res = run_episodes(module, env, max_steps=max_steps)
     finally:
         env.close()
+    fired = torch.stack(dogs[0].fired_log) if dogs and dogs[0].fired_log else torch.zeros((0, episodes), dtype=torch.bool)
+    # Robots that finished keep stepping with the batch: count each robot's own steps only.
+    within = torch.arange(fired.shape[0]).unsqueeze(1) < res["steps"].unsqueeze(0)
+    dog_steps = (fired & within).sum(0).tolist() if fired.numel() else [0] * episodes
     out = summarize(res, seed)
     out["augmented_by"] = ("AugmentedStateBuilder (the policy's window is shorter than the link's)" if wrap else
                            "AugmentState" if ctrl.in_key == "augmented" else "none (observation policy)")
-    out["per_episode"] = [{"episode": i, "success": bool(s), "steps": int(n)}
-                          for i, (s, n) in enumerate(zip(res["success"], res["steps"]))]
+    out["per_episode"] = [{"episode": i, "success": bool(s), "steps": int(n), "watchdog_steps": int(w),
+                           "watchdog": int(w) > 0}
+                          for i, (s, n, w) in enumerate(zip(res["success"], res["steps"], dog_steps))]
+    out["watchdog"] = {"command_limit_steps": link.command_limit, "steps": int(sum(dog_steps)),
+                       "episodes": [i for i, w in enumerate(dog_steps) if w > 0]}
     out["policy"] = policy
     out["history"] = ctrl.history
     return out

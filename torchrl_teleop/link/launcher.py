@@ -2,7 +2,12 @@
 
 :func:`run_live` is what ``recipes/teleop_live.py`` calls. The three processes
 are started with the ``spawn`` method, bind to ``127.0.0.1`` unless a host is
-given explicitly, and share a random run token. The launcher ends them all
+given explicitly, and share the run's secret key (a fresh one per run, handed
+to them as a start argument, never sent on the wire; or read from a key file:
+:mod:`~torchrl_teleop.link.keys`). The launcher waits until the relay has
+pinned each endpoint after its authenticated HELLO; an endpoint whose
+datagrams fail authentication holds another key, and the run stops at start
+with an error that says where the key came from. The launcher ends them all
 cleanly when the robot has run its episodes, when any one of them dies (the
 run then raises a RuntimeError naming it) and on Ctrl-C (KeyboardInterrupt is
 re-raised after the others are stopped). Call it from under
@@ -21,11 +26,14 @@ from __future__ import annotations
 import math
 import multiprocessing as mp
 import queue
-import secrets
 import time
 
 from ._net import LOOPBACK, quantiles
+from .keys import new_key, resolve_key
 from .model import LinkConfig, paired_draws
+
+#: How long (s) the launcher waits for the relay to pin an endpoint once it has started.
+HANDSHAKE_S = 60.0
 
 __all__ = ["on_model_steps", "run_live", "summarize_live"]
 
@@ -37,7 +45,7 @@ def _child(target, cfg, events, stop):
 
 def run_live(policy: str, link: LinkConfig, episodes: int = 20, seed: int = 0, max_steps: int = 250,
              env_kwargs: dict | None = None, host: str = LOOPBACK, paired: bool = True, record: bool = False,
-             timeout_s: float | None = None, lead_s: float = 0.3, progress=None) -> dict:
+             timeout_s: float | None = None, lead_s: float = 0.3, progress=None, key_file=None) -> dict:
     """Runs ``episodes`` episodes of ``policy`` over the live ``link``; the summary.
 
     Args:
@@ -53,6 +61,10 @@ def run_live(policy: str, link: LinkConfig, episodes: int = 20, seed: int = 0, m
         timeout_s: give up (RuntimeError) after this many seconds; default
             generous: the longest possible run plus a minute.
         progress: called with each finished episode's record, if given.
+        key_file: a file holding the run's key (hex, see
+            :func:`~torchrl_teleop.link.keys.write_key_file`), which each process
+            reads itself; None: a fresh key for this run, handed to the processes
+            at their start.
     """
     from torchrl_teleop.link.agent import agent_main
     from torchrl_teleop.link.relay import relay_main
@@ -60,7 +72,12 @@ def run_live(policy: str, link: LinkConfig, episodes: int = 20, seed: int = 0, m
 
     if paired and link.paired is None:
         link = _with_paired(link, paired_draws(link, episodes, seed, max_steps))
-    token = secrets.randbits(63)
+    if key_file is not None:
+        _, key_source = resolve_key(key_file=key_file)  # a clear error now, before any process starts
+        secret = {"key_file": str(key_file)}
+    else:
+        key_source = "a fresh key made for this run"
+        secret = {"key": new_key()}
     ctx = mp.get_context("spawn")
     events = ctx.Queue()
     stop = ctx.Event()
@@ -75,7 +92,7 @@ def run_live(policy: str, link: LinkConfig, episodes: int = 20, seed: int = 0, m
         p.start()
         procs[name] = p
 
-    def wait_for(name, kind, deadline):
+    def wait_for(name, kind, deadline, match=None):
         while time.time() < deadline:
             _check_alive(procs, out)
             try:
@@ -83,18 +100,26 @@ def run_live(policy: str, link: LinkConfig, episodes: int = 20, seed: int = 0, m
             except queue.Empty:
                 continue
             _store(out, who, what, data, progress)
-            if who == name and what == kind:
+            if who == name and what == kind and (match is None or match(data)):
                 return data
         raise RuntimeError(f"the {name} process did not report {kind!r} in time")
 
+    def handshake(side, seconds):
+        try:
+            return wait_for("relay", "pinned", time.time() + seconds, lambda d: d["side"] == side)
+        except RuntimeError:
+            raise RuntimeError(handshake_error(side, out.get("auth_failed", {}).get(side), key_source)) from None
+
     try:
-        start("relay", relay_main, {"link": link, "token": token, "host": host})
+        start("relay", relay_main, {"link": link, "host": host, **secret})
         ports = wait_for("relay", "ready", time.time() + 60)
-        common = {"link": link, "token": token, "host": host, "record": record}
+        common = {"link": link, "host": host, "record": record, **secret}
         start("agent", agent_main, {**common, "policy": policy, "relay": ports["agent"]})
         out["agent_info"] = wait_for("agent", "ready", time.time() + 120)
+        handshake("agent", HANDSHAKE_S)
         start("robot", robot_main, {**common, "relay": ports["robot"], "seed": seed, "episodes": episodes,
                                     "max_steps": max_steps, "env_kwargs": env_kwargs or {}, "lead_s": lead_s})
+        handshake("robot", HANDSHAKE_S + 120)  # the robot process builds its simulator first
         wait_for("robot", "done", time.time() + timeout_s)
     finally:
         stop.set()
@@ -113,6 +138,22 @@ def run_live(policy: str, link: LinkConfig, episodes: int = 20, seed: int = 0, m
     return res
 
 
+def handshake_error(side: str, failed: dict | None, key_source: str) -> str:
+    """Why the relay never pinned ``side``: its datagrams failed authentication
+    (``failed``: the relay's drop counts for it) or none came.
+
+    Example:
+        >>> handshake_error("agent", {"bad_mac": 3}, "the key file k.hex")[:80]
+        'the relay received datagrams from the agent that failed authentication (bad_mac:'
+    """
+    if failed:
+        counts = ", ".join(f"{k}: {v}" for k, v in sorted(failed.items()))
+        return (f"the relay received datagrams from the {side} that failed authentication ({counts}) and none that "
+                f"passed: the {side} holds another key than the relay (the relay's key: {key_source}); give every "
+                "process the same key file or $TELEOP_LINK_KEY")
+    return f"the relay received no authenticated HELLO from the {side} in time (key: {key_source})"
+
+
 def _with_paired(link: LinkConfig, table: dict) -> LinkConfig:
     from dataclasses import replace
 
@@ -126,6 +167,10 @@ def _store(out, who, what, data, progress):
             progress(data)
     elif who == "relay" and what == "final":
         out["relay"] = data
+    elif who == "relay" and what == "auth_failed":
+        out.setdefault("auth_failed", {})[data["side"]] = data["dropped"]
+    elif who == "relay" and what == "pinned":
+        out.setdefault("pinned", {})[data["side"]] = data["address"]
     elif what in ("final", "done"):
         out[f"{who}_{what}"] = data
 
@@ -233,8 +278,13 @@ def summarize_live(out: dict, link: LinkConfig, policy: str) -> dict:
     log = relay.get("log") or []
     model_n = {(w, e, s): m for (w, e, s, m) in log}
     res["per_episode"] = [{"episode": r["episode"], "success": r["success"], "steps": r["steps"],
-                           "on_model_steps": on_model_steps(r, agent.get(r["episode"]), model_n) if log else None}
+                           "on_model_steps": on_model_steps(r, agent.get(r["episode"]), model_n) if log else None,
+                           "watchdog_steps": r.get("watchdog_steps", 0), "watchdog": r.get("watchdog_steps", 0) > 0,
+                           "oldest_command_applied": r.get("oldest_command_applied")}
                           for r in robot]
+    res["watchdog"] = {"command_limit_steps": link.command_limit,
+                       "steps": sum(r.get("watchdog_steps", 0) for r in robot),
+                       "episodes": [r["episode"] for r in robot if r.get("watchdog_steps", 0) > 0]}
     T = link.period
     for which, name, rx_logs in (("down", "downlink", [agent[r["episode"]] for r in robot if r["episode"] in agent]),
                                  ("up", "uplink", robot)):

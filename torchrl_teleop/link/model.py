@@ -63,7 +63,8 @@ from pathlib import Path
 
 from torchrl_teleop.scenarios import parse_scenario
 
-__all__ = ["T_M", "Direction", "LinkConfig", "in_process_transforms", "load_trace", "paired_draws"]
+__all__ = ["T_M", "Direction", "LinkConfig", "in_process_transforms", "load_trace", "paired_draws",
+           "watchdog_action_delay"]
 
 #: The control step of FreeFloating (s).
 T_M = 0.04
@@ -169,6 +170,17 @@ class LinkConfig:
     ``paired`` (optional) maps ``(direction, episode)`` to ``{step: extra}``,
     the jitter of that packet in steps, or ``None`` for a lost one; it replaces
     the random draws of jitter and loss (see :func:`paired_draws`).
+
+    ``watchdog`` is the robot's command watchdog, in control steps past due:
+    when the newest command the robot holds was issued more than
+    :attr:`command_limit` ``= (the uplink's largest delay) + watchdog`` steps
+    ago (no fresh command came when one was due, and ``watchdog`` more steps
+    passed), the robot applies zero torque instead, until a fresh command
+    arrives. Zero torque because it needs no state and no model (a damping hold
+    would need the joint velocities and a gain per robot), adds no energy to
+    the arm and leaves the base's momentum alone, and is the robot's initial
+    command, so the in-process twin (:func:`in_process_transforms`) applies
+    exactly the same. ``None`` turns the watchdog off.
     """
 
     downlink: Direction = field(default_factory=lambda: Direction(3))
@@ -178,8 +190,13 @@ class LinkConfig:
     seed: int = 0
     name: str = ""
     paired: dict | None = None
+    watchdog: int | None = 3
 
     def __post_init__(self):
+        if self.watchdog is not None and (isinstance(self.watchdog, bool) or not isinstance(self.watchdog, int)
+                                          or not 0 <= self.watchdog <= 10_000):
+            raise ValueError(f"watchdog={self.watchdog!r} must be None (off) or an integer in [0, 10000] "
+                             "(control steps past due)")
         if not (isinstance(self.time_scale, (int, float)) and math.isfinite(self.time_scale) and self.time_scale > 0):
             raise ValueError(f"time_scale={self.time_scale!r} must be a positive number")
         self._rng = {"down": random.Random(f"{self.seed}-down"), "up": random.Random(f"{self.seed}-up")}
@@ -210,6 +227,15 @@ class LinkConfig:
     def period(self) -> float:
         """Wall-clock seconds per control step, ``T_m * time_scale``."""
         return self.T_m * self.time_scale
+
+    @property
+    def command_limit(self) -> int | None:
+        """The oldest command the robot applies, in steps since it was issued
+        (the uplink's largest delay plus :attr:`watchdog`); None: no watchdog."""
+        if self.watchdog is None:
+            return None
+        up = self.uplink
+        return up.step_range(self.T_m)[1] + (up.reorder_steps if up.reorder > 0 else 0) + self.watchdog
 
     def release_offset(self, n: int) -> float:
         """Seconds from a packet's send time to its release for a delay of ``n`` steps."""
@@ -258,7 +284,7 @@ class LinkConfig:
     def to_dict(self) -> dict:
         """A JSON-able description (without the paired draws)."""
         out = {"name": self.name, "T_m": self.T_m, "time_scale": self.time_scale, "seed": self.seed,
-               "paired": self.paired is not None}
+               "paired": self.paired is not None, "watchdog": self.watchdog, "command_limit": self.command_limit}
         for which in ("down", "up"):
             d = asdict(self.direction(which))
             if d["trace_ms"] is not None:
@@ -342,12 +368,78 @@ class TraceJitter:
         return _TraceJitter()
 
 
+def watchdog_action_delay(limit: int, *args, **kwargs):
+    """An ActionDelay whose robot applies zero torque while the command it
+    holds is older than ``limit`` steps (``applied_lag > limit``): the live
+    robot's watchdog (:attr:`LinkConfig.command_limit`) in process. It writes
+    ``"watchdog"`` ``(*B, 1)`` bool in ``"next"``: the step ran on the watchdog.
+
+    Example (a delay of 2 steps and every command lost: the initial command
+    c_{-1} is held, and from the step it is older than 4 steps the watchdog
+    applies zero torque):
+        >>> from torchrl.envs import GymEnv, TransformedEnv
+        >>> from torchrl_teleop.link.model import watchdog_action_delay
+        >>> from torchrl_teleop.transforms import CommInterruption
+        >>> ad = watchdog_action_delay(4, 2, fault=CommInterruption(100, period=100))
+        >>> td = TransformedEnv(GymEnv("Pendulum-v1"), ad).rollout(8)
+        >>> td["next", "applied_lag"].squeeze(-1).tolist()
+        [2, 2, 3, 4, 5, 6, 7, 8]
+        >>> td["next", "watchdog"].squeeze(-1).tolist()
+        [False, False, False, False, True, True, True, True]
+    """
+    import torch
+    from torchrl.data import Categorical
+
+    from torchrl_teleop.transforms import ActionDelay
+
+    if isinstance(limit, bool) or not isinstance(limit, int) or limit < 0:
+        raise ValueError(f"limit={limit!r} must be an integer >= 0 (control steps)")
+
+    class WatchdogActionDelay(ActionDelay):
+        def _inv_call(self, tensordict):
+            tensordict = super()._inv_call(tensordict)
+            applied, lag, valid = self._pending
+            fired = lag > limit
+            applied = torch.where(fired, torch.zeros_like(applied), applied)
+            self._pending = (applied, lag, valid)
+            self._fired = fired
+            if self.fired_log is not None:
+                self.fired_log.append(fired.reshape(-1).clone())
+            tensordict.set(self.action_key, applied)
+            return tensordict
+
+        def _step(self, tensordict, next_tensordict):
+            next_tensordict.set("watchdog", self._fired)
+            return super()._step(tensordict, next_tensordict)
+
+        def _reset(self, tensordict, tensordict_reset):
+            out = super()._reset(tensordict, tensordict_reset)
+            out.set("watchdog", torch.zeros(out.get(self.lag_key).shape, dtype=torch.bool))
+            return out
+
+        def transform_observation_spec(self, observation_spec):
+            observation_spec = super().transform_observation_spec(observation_spec)
+            observation_spec["watchdog"] = Categorical(2, (*self.parent.batch_size, 1), dtype=torch.bool,
+                                                       device=observation_spec.device)
+            return observation_spec
+
+        def __repr__(self):
+            return super().__repr__()[:-1] + f", watchdog_limit={limit})"
+
+    ad = WatchdogActionDelay(*args, **kwargs)
+    ad.limit = limit
+    ad.fired_log = None  # a list: every step's watchdog flags are appended, (B,) each
+    return ad
+
+
 def in_process_transforms(link: LinkConfig) -> tuple:
     """``(ObservationDelay, ActionDelay)`` simulating ``link`` in one process
     (jitter and loss drawn by the transforms from torch's generator; a trace
     replayed per robot of the batch as the relay replays it per episode).
     Reordering has no in-process twin and is refused; duplicates need none
-    (the receiver drops them)."""
+    (the receiver drops them). With a watchdog (:attr:`LinkConfig.watchdog`)
+    the ActionDelay applies zero torque as the live robot does
+    (:func:`watchdog_action_delay`)."""
     from torchrl_teleop.transforms import ActionDelay, CommInterruption, ObservationDelay
 
     ts = []
@@ -363,5 +455,8 @@ def in_process_transforms(link: LinkConfig) -> tuple:
             delay = lo
         else:
             delay, jitter = d.delay, d.jitter
-        ts.append(cls(delay, jitter, loss_prob=d.loss, fault=faults or None))
+        if which == "up" and link.command_limit is not None:
+            ts.append(watchdog_action_delay(link.command_limit, delay, jitter, loss_prob=d.loss, fault=faults or None))
+        else:
+            ts.append(cls(delay, jitter, loss_prob=d.loss, fault=faults or None))
     return tuple(ts)

@@ -1,7 +1,11 @@
 """The relay process: shapes each direction of the link in user space.
 
-It binds two UDP sockets (the robot side and the agent side), learns the
-address of each endpoint from its first valid packet, and forwards:
+It binds two UDP sockets (the robot side and the agent side) and pins each
+endpoint to the address that its first authenticated HELLO declares and was
+sent from (:mod:`~torchrl_teleop.link.packets`); from then on datagrams from
+any other address are dropped and counted (``wrong_address``), and nothing is
+accepted from a side before its HELLO (``unpinned``). It forwards, each packet
+addressed and authenticated again for its next hop:
 
 - telemetry (robot -> agent) and commands (agent -> robot) through the link
   model (:class:`~torchrl_teleop.link.model.LinkConfig`): a packet delayed by
@@ -11,8 +15,11 @@ address of each endpoint from its first valid packet, and forwards:
   unshaped: they stand for the run's bookkeeping, not for the teleoperation
   link.
 
-Malformed datagrams (see :mod:`~torchrl_teleop.link.packets`) are dropped and
-counted. Its counts and the release log come back to the launcher at the end.
+Malformed, forged, replayed and misrouted datagrams (see
+:mod:`~torchrl_teleop.link.packets`) are dropped and counted. A side that
+sends datagrams that fail authentication before any passes holds another key:
+the relay reports it (``"auth_failed"``) and the launcher stops the run. Its
+counts and the release log come back to the launcher at the end.
 
 Example (the release time of a packet, without sockets):
     >>> from torchrl_teleop.link.model import LinkConfig
@@ -29,9 +36,10 @@ from __future__ import annotations
 import heapq
 import select
 
+from .keys import resolve_key
 from .model import LinkConfig
-from .packets import ACK, BYE, COMMAND, END, EPISODE, HELLO, TELEMETRY, Validator
-from ._net import LOOPBACK, Watchdog, bind_udp, now
+from .packets import AGENT, COMMAND, HELLO, RELAY, ROBOT, TELEMETRY, Validator, readdress
+from ._net import LOOPBACK, Watchdog, bind_udp, hello_address, now, recv
 
 __all__ = ["Shaper", "relay_main"]
 
@@ -65,16 +73,20 @@ class Shaper:
 
 def relay_main(cfg: dict, events, stop_event) -> None:
     """Entry point of the relay process. ``cfg``: ``link`` (a LinkConfig),
-    ``token``, ``host``; ``events``: the launcher's queue."""
+    ``key`` (or ``key_file``, see :func:`~torchrl_teleop.link.keys.resolve_key`),
+    ``host``; ``events``: the launcher's queue."""
     watch = Watchdog(stop_event)
+    key, _ = resolve_key(cfg.get("key"), cfg.get("key_file"))
     link: LinkConfig = cfg["link"]
     host = cfg.get("host", LOOPBACK)
     sides = {"robot": bind_udp(host, cfg.get("robot_port", 0)), "agent": bind_udp(host, cfg.get("agent_port", 0))}
     for s in sides.values():
         s.setblocking(False)
     events.put(("relay", "ready", {side: s.getsockname() for side, s in sides.items()}))
-    validators = {side: Validator(cfg["token"]) for side in sides}
+    validators = {"robot": Validator(key, me=RELAY, peer=ROBOT), "agent": Validator(key, me=RELAY, peer=AGENT)}
+    role = {"robot": ROBOT, "agent": AGENT}
     peers = {"robot": None, "agent": None}
+    reported = set()
     shaper = Shaper(link)
     heap: list = []
     order = 0
@@ -90,43 +102,47 @@ def relay_main(cfg: dict, events, stop_event) -> None:
             ready, _, _ = select.select(list(sides.values()), [], [], timeout)
             for s in ready:
                 side = by_sock[s.fileno()]
-                while True:
+                v = validators[side]
+                for _ in range(256):  # then serve the release heap, even under a flood
                     try:
-                        raw, addr = s.recvfrom(65536)
+                        raw, addr, _t = recv(s, v)
                     except (BlockingIOError, InterruptedError):
                         break
                     except OSError:
                         break
-                    p = validators[side].check(raw, stream=side)
+                    p = v.check(raw, addr)
                     if p is None:
+                        if peers[side] is None and side not in reported and (
+                                v.dropped["bad_mac"] + v.dropped["foreign_run"]) > 0:
+                            reported.add(side)
+                            events.put(("relay", "auth_failed", {"side": side, "dropped": dict(v.dropped)}))
                         continue
-                    peers[side] = addr
-                    dest = other[side]
+                    if peers[side] is None:
+                        declared = hello_address(p.payload) if p.kind == HELLO else None
+                        if declared is None or not _same_address(declared, addr):
+                            v.dropped["unpinned"] += 1
+                            continue
+                        peers[side] = (addr[0], addr[1])
+                        v.pin(addr)
+                        events.put(("relay", "pinned", {"side": side, "address": peers[side]}))
                     if p.kind == HELLO:
                         continue
-                    if p.kind in (EPISODE, ACK, END, BYE):
+                    dest = other[side]
+                    fwd = readdress(raw, role[dest], key)
+                    which = "down" if p.kind == TELEMETRY else "up" if p.kind == COMMAND else None
+                    if which is None:  # control packets: at once, unshaped
                         if peers[dest] is None:
                             no_peer += 1
                         else:
-                            sides[dest].sendto(raw, peers[dest])
-                        continue
-                    which = "down" if (p.kind == TELEMETRY and side == "robot") else (
-                        "up" if (p.kind == COMMAND and side == "agent") else None)
-                    if which is None:
-                        validators[side].dropped["wrong_side"] += 1
+                            _send(sides[dest], fwd, peers[dest])
                         continue
                     for t in shaper.schedule(which, p.episode, p.step, p.send_time):
                         order += 1
-                        heapq.heappush(heap, (t, order, dest, raw, which))
+                        heapq.heappush(heap, (t, order, dest, fwd, which))
             t_now = now()
             while heap and heap[0][0] <= t_now:
                 t, _, dest, raw, which = heapq.heappop(heap)
-                if peers[dest] is None:
-                    no_peer += 1
-                    continue
-                try:
-                    sides[dest].sendto(raw, peers[dest])
-                except OSError:
+                if peers[dest] is None or not _send(sides[dest], raw, peers[dest]):
                     no_peer += 1
                     continue
                 late = now() - t
@@ -145,3 +161,17 @@ def relay_main(cfg: dict, events, stop_event) -> None:
             "no_peer": no_peer,
             "release_lateness_s": lateness,
         }))
+
+
+def _same_address(declared, addr) -> bool:
+    """``addr`` (where a HELLO came from) is the address it declares (a
+    declared host ``0.0.0.0``: bound to every interface, any host)."""
+    return int(declared[1]) == int(addr[1]) and declared[0] in (addr[0], "0.0.0.0")
+
+
+def _send(sock, raw, addr) -> bool:
+    try:
+        sock.sendto(raw, addr)
+        return True
+    except OSError:
+        return False

@@ -15,9 +15,19 @@ start time ``t0``, repeated until acknowledged), then at every tick
    send it);
 2. takes the commands that arrived by ``tau_t`` and holds the newest one by
    issue step (hold-last; older ones are discarded and counted as late, those
-   of another episode as expired); before any arrives it holds the initial
+   of another episode as expired, one stamped ``t`` or later, which no agent
+   can have sent yet, as future); before any arrives it holds the initial
    command (zeros), as ActionDelay does;
-3. steps the simulator under the held command (``s_t -> s_{t+1}``).
+3. the command watchdog: if the command held was issued more than
+   ``link.command_limit`` steps ago (no fresh command came when one was due),
+   it applies zero torque instead, and counts the step
+   (:attr:`~torchrl_teleop.link.model.LinkConfig.watchdog`);
+4. steps the simulator under that command (``s_t -> s_{t+1}``).
+
+It accepts only datagrams from the relay's address, authenticated under the
+run's key and addressed to it (:mod:`~torchrl_teleop.link.packets`), and
+sends a HELLO declaring its address before each episode offer, so that the
+relay pins it.
 
 It ends the episode at the first ``done`` and sends ``END``. What it applied,
 when each command arrived and its packet counts go to the launcher.
@@ -37,7 +47,8 @@ from __future__ import annotations
 import numpy as np
 
 from ._net import Inbox, Sender, Watchdog, bind_udp, now, sleep_until
-from .packets import ACK, COMMAND, END, EPISODE, TELEMETRY, Validator
+from .keys import resolve_key
+from .packets import ACK, AGENT, COMMAND, END, EPISODE, ROBOT, TELEMETRY, Validator
 
 __all__ = ["make_robot", "robot_main"]
 
@@ -56,14 +67,17 @@ def make_robot(seed: int, env_kwargs: dict | None = None):
 def robot_main(cfg: dict, events, stop_event) -> None:
     """Entry point of the robot process (see the module docstring)."""
     watch = Watchdog(stop_event)
+    key, _ = resolve_key(cfg.get("key"), cfg.get("key_file"))
     link = cfg["link"]
     T = link.period
+    limit = link.command_limit
     sim = make_robot(cfg["seed"], cfg.get("env_kwargs"))
     n_act = len(sim.ctrl_low)
     sock = bind_udp(cfg.get("host", "127.0.0.1"), cfg.get("port", 0))
-    validator = Validator(cfg["token"])
+    relay = tuple(cfg["relay"])
+    validator = Validator(key, me=ROBOT, peer=AGENT, sizes={COMMAND: n_act}, address=relay)
     inbox = Inbox(sock, validator, "agent")
-    out = Sender(sock, cfg["token"], tuple(cfg["relay"]))
+    out = Sender(sock, key, ROBOT, relay)
     record = cfg.get("record", False)
     lead = cfg.get("lead_s", 0.3)
     episodes = []
@@ -76,9 +90,11 @@ def robot_main(cfg: dict, events, stop_event) -> None:
             if t0 is None:
                 break
             held, held_step = np.zeros(n_act), -1
-            counts = {"delivered": 0, "late": 0, "expired": 0}
+            safe = np.zeros(n_act)
+            counts = {"delivered": 0, "late": 0, "expired": 0, "future": 0}
             arrivals = []  # (issue step, consumed at tick, one-way delay s)
-            applied, lags = [], []
+            applied, lags, fired = [], [], []
+            watchdog_steps, oldest_applied = 0, 0
             ret, success, collided, steps = 0.0, False, False, cfg["max_steps"]
             tick_wake = []
             for t in range(cfg["max_steps"]):
@@ -92,16 +108,27 @@ def robot_main(cfg: dict, events, stop_event) -> None:
                     if p.episode != ep:
                         counts["expired"] += 1
                         continue
+                    if p.step >= t or p.step < 0:  # issued at a tick not yet reached: no agent sent it
+                        counts["future"] += 1
+                        continue
                     arrivals.append((p.step, t, arr - p.send_time))
                     if p.step > held_step:
                         held, held_step = np.asarray(p.payload, dtype=np.float64), p.step
                         counts["delivered"] += 1
                     else:
                         counts["late"] += 1
+                age = t - held_step  # t + 1 before any command: the initial one was "issued" at -1
+                dog = limit is not None and age > limit
+                command = safe if dog else held
+                if dog:
+                    watchdog_steps += 1
+                else:
+                    oldest_applied = max(oldest_applied, age)
                 if record:
-                    applied.append(held.tolist())
+                    applied.append(command.tolist())
                     lags.append(t - held_step if held_step >= 0 else None)
-                res = sim.step(held[None])
+                    fired.append(dog)
+                res = sim.step(command[None])
                 obs = res["observation"][0]
                 ret += float(res["reward"][0])
                 collided |= bool(res["collision"][0])
@@ -118,14 +145,16 @@ def robot_main(cfg: dict, events, stop_event) -> None:
             counts["expired"] += len(late_ones)
             rec = {"episode": ep, "success": success, "steps": steps, "return": ret, "collision": collided,
                    "counts": counts, "arrivals": arrivals, "tick_wake_s": tick_wake,
-                   "telemetry_sent": steps}
+                   "telemetry_sent": steps, "watchdog_steps": watchdog_steps,
+                   "oldest_command_applied": oldest_applied}
             if record:
                 rec["applied"] = applied
                 rec["lags"] = lags
+                rec["watchdog"] = fired
             episodes.append(rec)
             events.put(("robot", "episode", rec))
         events.put(("robot", "done", {"episodes": len(episodes), "dropped_bad": dict(validator.dropped),
-                                      "sent": out.sent}))
+                                      "sent": out.sent, "command_limit": limit}))
     except KeyboardInterrupt:
         pass
     finally:
@@ -138,6 +167,7 @@ def _offer(out: Sender, inbox: Inbox, ep: int, lead: float, T: float, max_steps:
     offer = 0
     while not watch():
         offer += 1
+        out.hello()
         t_send = now()
         t0 = t_send + lead
         out.send(EPISODE, ep, offer, (lead, T, float(max_steps)), send_time=t_send)
