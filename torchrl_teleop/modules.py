@@ -190,6 +190,15 @@ class ResidualBox(nn.Module):
         # In the state dict, so that a policy file rebuilds the box it was trained with.
         self.register_buffer("radius", torch.full((self.act_dim,), float(radius)))
 
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        # The constructor's check, for a radius that comes from a file.
+        r = state_dict.get(prefix + "radius")
+        if isinstance(r, torch.Tensor):
+            if tuple(r.shape) != (self.act_dim,) or not bool(torch.isfinite(r).all() and (r > 0).all()):
+                raise ValueError(f"radius={r.tolist() if r.numel() <= 8 else tuple(r.shape)!r} (state dict key "
+                                 f"{prefix + 'radius'!r}) must hold {self.act_dim} finite numbers > 0 (action units)")
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+
     def mid_half(self, x: torch.Tensor):
         """The box's centre (the base command, (..., act_dim)) and half-width ((act_dim,))."""
         return x[..., -self.act_dim:], self.radius

@@ -128,6 +128,33 @@ def check_tensors(tree, path, what: str) -> None:
         raise ValueError(f"{path}: {what} is a {tree.layout} tensor; only dense (strided) tensors are read")
 
 
+def check_weights_present(state_dict: dict, path) -> None:
+    """Every tensor of a policy's ``state_dict`` holds its own values: it spans
+    no more elements than its storage has (an expanded, stride-0 tensor of a
+    few bytes can declare gigabytes), all of them together no more bytes than
+    their storages (tensors sharing one storage), and every floating-point
+    value is finite. Else a ValueError naming ``path`` and the tensor."""
+    storages, declared = {}, 0
+    for k, v in state_dict.items():
+        st = v.untyped_storage()
+        nbytes = v.numel() * v.element_size()
+        if v.numel() and (v.storage_offset() * v.element_size() + nbytes > st.nbytes()
+                          or any(stride == 0 and size > 1 for size, stride in zip(v.shape, v.stride()))
+                          or not v.is_contiguous()):
+            raise ValueError(f"{path}: the tensor {k!r} of shape {tuple(v.shape)} (strides {tuple(v.stride())}) "
+                             f"does not hold its own values ({st.nbytes()} bytes stored for {nbytes}); a policy "
+                             "file's weights must be dense, contiguous tensors (save them with save_policy)")
+        storages[st.data_ptr()] = st.nbytes()
+        declared += nbytes
+        if v.is_floating_point() and v.numel() and not bool(torch.isfinite(v).all()):
+            bad = int((~torch.isfinite(v)).sum())
+            raise ValueError(f"{path}: the tensor {k!r} holds {bad} non-finite value(s) (NaN or infinite); "
+                             "a policy must have finite weights and buffers")
+    if declared > sum(storages.values()):
+        raise ValueError(f"{path}: the weights declare {declared} bytes but the file stores {sum(storages.values())} "
+                         "(tensors share storage); a policy file's weights must each hold their own values")
+
+
 def check_policy_meta(meta, state_dict, path, act_dim: int) -> None:
     """Checks a policy file's metadata and weights before any network is built: the
     types and ranges of every field, and that the weights are exactly the network the
@@ -169,6 +196,7 @@ def check_policy_meta(meta, state_dict, path, act_dim: int) -> None:
     if not isinstance(state_dict, dict) or not state_dict:
         raise ValueError(f"{path}: the policy's state_dict is missing or empty")
     check_tensors(state_dict, path, "state_dict")
+    check_weights_present(state_dict, path)
     weights = [tuple(v.shape) for k, v in state_dict.items() if k.endswith("weight") and v.ndim == 2]
     dims = [in_dim, *hidden, 2 * act_dim]
     expected = [(b, a) for a, b in zip(dims[:-1], dims[1:])]
@@ -254,6 +282,8 @@ def load_policy(path, action_spec=None):
                        residual=meta["algorithm"] in RESIDUAL_ALGORITHMS)
     try:
         actor.load_state_dict(blob["state_dict"])
+    except ValueError as e:  # a constructor's check, re-run on the loaded state (ResidualBox's radius)
+        raise ValueError(f"{path}: {str(e)[:300]}") from None
     except Exception as e:
         raise ValueError(f"{path}: the weights do not fit the network its metadata describes ({str(e)[:200]})") from None
     return actor, meta

@@ -238,3 +238,74 @@ def test_a_deeply_nested_eval_json_is_one_clear_error(tmp_path):
     (tmp_path / "eval.json").write_text("[" * 100_000 + "]" * 100_000)
     with pytest.raises(ValueError, match="eval.json is not valid JSON"):
         read_json(tmp_path / "eval.json")
+
+
+def _guard_make_actor(monkeypatch):
+    import torchrl_teleop.modules as modules
+
+    real, asked = modules.make_actor, []
+
+    def guarded(in_key, in_dim, spec, hidden=(256, 256), **kw):
+        asked.append((in_dim, tuple(hidden)))
+        assert max(in_dim, *hidden) <= 4096, f"a network of in_dim {in_dim}, hidden {hidden} built from a file"
+        return real(in_key, in_dim, spec, hidden=hidden, **kw)
+
+    monkeypatch.setattr(modules, "make_actor", guarded)
+    return asked
+
+
+@pytest.mark.parametrize("how", ["expanded", "shared storage", "overlapping strides"])
+def test_weights_without_their_values_cannot_force_a_huge_network(tmp_path, policy_blob, monkeypatch, how):
+    """A tensor that declares more values than the file stores (expanded to stride 0, views
+    of one storage, overlapping strides) is refused before any network is built: a file of
+    a few kB could otherwise declare 100,000-wide layers (40 GB)."""
+    asked = _guard_make_actor(monkeypatch)
+    H = 100_000
+    dims = [IN_DIM, H, H, 6]
+    sd = {}
+    if how == "expanded":
+        for i, (a, b) in enumerate(zip(dims[:-1], dims[1:])):
+            sd[f"module.0.module.{2 * i}.weight"] = torch.zeros(1).expand(b, a)
+            sd[f"module.0.module.{2 * i}.bias"] = torch.zeros(1).expand(b)
+    else:
+        H = 2000  # small enough to store once, and still far more once per tensor
+        dims = [IN_DIM, H, H, 6]
+        base = torch.zeros(H * H)
+        for i, (a, b) in enumerate(zip(dims[:-1], dims[1:])):
+            if how == "shared storage":
+                w = base[: a * b].view(b, a)
+            else:
+                w = base.as_strided((b, a), (1, 1))
+            sd[f"module.0.module.{2 * i}.weight"] = w
+            sd[f"module.0.module.{2 * i}.bias"] = base[:b]
+    path = _write(tmp_path, {**_meta(policy_blob, hidden=dims[1:-1]), "state_dict": sd})
+    if how == "expanded":
+        assert path.stat().st_size < 10_000
+    with pytest.raises(ValueError, match=r"policy\.pt: the (tensor 'module\.0\.module\.0\.weight'|weights declare)") as e:
+        load_policy(path)
+    assert "own values" in str(e.value)
+    assert asked == []
+
+
+@pytest.mark.parametrize("value", [float("nan"), float("inf")])
+def test_non_finite_weights_are_refused_naming_the_file_and_the_tensor(tmp_path, policy_blob, value):
+    sd = {k: v.clone() for k, v in policy_blob["state_dict"].items()}
+    name = [k for k in sd if k.endswith("weight")][1]
+    sd[name][0, 0] = value
+    with pytest.raises(ValueError, match=rf"policy\.pt: the tensor {name!r} holds 1 non-finite value"):
+        load_policy(_write(tmp_path, {**policy_blob, "state_dict": sd}))
+
+
+@pytest.mark.parametrize("radius", [float("nan"), -1.0, 0.0])
+def test_a_residual_policy_s_radius_is_checked_when_loaded(tmp_path, radius):
+    """load_state_dict bypasses ResidualBox's constructor check; loading re-runs it."""
+    actor = make_actor("augmented", IN_DIM, FreeFloatingEnv().action_spec, hidden=(8, 8), residual=True)
+    path = tmp_path / "policy.pt"
+    save_policy(path, actor, algorithm="rbsac", delay=DelayConfig(6), hidden=(8, 8), in_dim=IN_DIM)
+    load_policy(path)  # as written: loads
+    blob = torch.load(path, weights_only=True)
+    key = next(k for k in blob["state_dict"] if k.endswith("radius"))
+    blob["state_dict"][key] = torch.full_like(blob["state_dict"][key], radius)
+    match = "non-finite" if radius != radius else "radius=.*must hold 3 finite numbers > 0"
+    with pytest.raises(ValueError, match=rf"policy\.pt: .*{match}"):
+        load_policy(_write(tmp_path, blob))
