@@ -41,9 +41,12 @@ joint friction (dry 0.1 N m, a fifth of the motors' range, and viscous 0.5 N m s
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
+import fcntl
 import io
 import json
+import os
 import shlex
 import sys
 import time
@@ -126,17 +129,79 @@ def learned_policies(root: Path, scenario: str) -> list[tuple[str, int, Path]]:
     return [(alg, seed, cell / "policy.pt") for alg, seed, cell in cells if (cell / "policy.pt").is_file()]
 
 
+def _typed(r: dict) -> dict:
+    for k in ("success_rate", "success_rate_stderr", "steps_mean", "steps_std", "return_mean", "us_per_decision",
+              "wall_s"):
+        r[k] = float(r[k])
+    for k in ("episodes", "seed"):
+        r[k] = int(r[k])
+    r["policy_seed"] = "" if r["policy_seed"] == "" else int(r["policy_seed"])
+    if not all(isinstance(r[k], str) and r[k] for k in ("scenario", "case", "contender")):
+        raise ValueError("empty scenario, case or contender")
+    return r
+
+
 def read_rows(path: Path) -> list[dict]:
+    """The rows of an ``evaluation*.csv`` (none if there is no such file). A last row cut
+    short (a write that stopped mid-line) is left out, with a warning, so that it is
+    evaluated again; any other damage (not UTF-8 text, other columns, a bad row before the
+    last) is a ValueError naming the file and the line."""
     if not path.is_file():
         return []
-    rows = list(csv.DictReader(open(path, newline="")))
-    for r in rows:
-        for k in ("success_rate", "success_rate_stderr", "steps_mean", "steps_std", "return_mean", "us_per_decision",
-                  "wall_s"):
-            r[k] = float(r[k])
-        for k in ("episodes", "seed"):
-            r[k] = int(r[k])
-        r["policy_seed"] = "" if r["policy_seed"] == "" else int(r["policy_seed"])
+    data = path.read_bytes()
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise ValueError(f"{path} is not an evaluation CSV: not UTF-8 text (byte {e.start}); move it away or "
+                         "delete it to evaluate its rows again") from None
+    reader = csv.DictReader(io.StringIO(text, newline=""), restkey="_extra")
+    try:
+        raw = list(reader)
+    except csv.Error as e:
+        raise ValueError(f"{path} is not an evaluation CSV ({e}); move it away or delete it") from None
+    if text.strip() and reader.fieldnames != COLUMNS:
+        raise ValueError(f"{path} is not an evaluation CSV: its header is {reader.fieldnames}, expected {COLUMNS}; "
+                         "move it away or delete it to evaluate its rows again")
+    if raw and not text.endswith("\n"):  # every row is written whole, with its line end: this one was cut
+        print(f"warning: {path}: the last row (line {len(raw) + 1}) is cut short (no line end); it is left out and "
+              "will be evaluated again", file=sys.stderr)
+        raw = raw[:-1]
+    rows = []
+    for i, r in enumerate(raw):
+        try:
+            if "_extra" in r or any(v is None for v in r.values()):
+                raise ValueError(f"{len(r.get('_extra', []))} extra field(s)" if "_extra" in r else "missing fields")
+            rows.append(_typed(r))
+        except (TypeError, ValueError, KeyError) as e:
+            raise ValueError(f"{path}: line {i + 2} is not an evaluation row ({e}); fix or remove it") from None
+    return rows
+
+
+@contextlib.contextmanager
+def folder_lock(out: Path):
+    """An exclusive lock on ``out`` (``out/.evaluation.lock``) for as long as the block runs:
+    two ``evaluate`` processes on one ``--out`` read and rewrite its files one at a time."""
+    out.mkdir(parents=True, exist_ok=True)
+    try:
+        # O_NOFOLLOW: a lock that is a link is refused, never followed outside the folder.
+        fd = os.open(out / ".evaluation.lock", os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o666)
+    except OSError as e:
+        raise ValueError(f"{out / '.evaluation.lock'} cannot be opened as the folder's lock ({e.strerror}); it must "
+                         "be a plain file") from None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)  # releases the lock
+
+
+def add_row(path: Path, row: dict) -> list[dict]:
+    """Adds ``row`` to ``path`` under the folder's lock, merged with what the file holds
+    now (another process may have written to it since): no row is ever lost; the file's rows."""
+    with folder_lock(path.parent):
+        rows = read_rows(path)
+        rows = [r for r in rows if _key(r) != _key(row)] + [row]
+        write_rows(path, rows)
     return rows
 
 
@@ -180,8 +245,9 @@ def run_evaluate(args, command: str) -> list[dict]:
     contenders = [c.strip() for c in args.contenders.split(",") if c.strip()]
     gains = json.loads(Path(args.gains).read_text())["gains"]
     csv_path = out / args.csv
-    rows = read_rows(csv_path)
-    done = {_key(r) for r in all_rows(out)}  # whatever any evaluation*.csv of the folder already holds
+    with folder_lock(out):
+        rows = read_rows(csv_path)
+        done = {_key(r) for r in all_rows(out)}  # whatever any evaluation*.csv of the folder already holds
     meta = {"command": command, "commit": git_commit(), "gains": args.gains}
     t_start = time.time()
     for scen in scenarios:
@@ -203,6 +269,10 @@ def run_evaluate(args, command: str) -> list[dict]:
                        "episodes": args.episodes, "seed": args.seed}
                 if _key(row) in done:
                     continue
+                with folder_lock(out):  # another process on this folder may have evaluated it meanwhile
+                    done |= {_key(r) for r in all_rows(out)}
+                if _key(row) in done:
+                    continue
                 if source == "classical":
                     if name == "oracle":
                         policy = PredictiveController(delay, model=case.true_model(),
@@ -222,9 +292,8 @@ def run_evaluate(args, command: str) -> list[dict]:
                            steps_mean=round(res["steps_mean"], 2), steps_std=round(res["steps_std"], 2),
                            return_mean=round(res["return_mean"], 2), us_per_decision=round(timed.us_per_decision(), 1),
                            wall_s=round(time.time() - t0, 1), source=repo_relative(source))
-                rows.append(row)
+                rows = add_row(csv_path, row)
                 done.add(_key(row))
-                write_rows(csv_path, rows)
                 meta["date"] = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
                 atomic_write_bytes(csv_path.with_suffix(".json"), json.dumps(meta, indent=2).encode())
                 print(f"{scen:5s} {case_name:11s} {name:10s} {str(pseed):2s} success {row['success_rate']:.2f} "
