@@ -10,7 +10,7 @@ import pytest
 from torchrl_teleop.link.keys import KEY_ENV, key_from_text, new_key, resolve_key, write_key_file
 from torchrl_teleop.link.packets import (
     ACK, AGENT, COMMAND, DROP_REASONS, END, EPISODE, HEADER_SIZE, HELLO, KINDS, MAC_SIZE, MAGIC, ORIGIN_KINDS, RELAY,
-    ROBOT, TELEMETRY, VERSION, Packet, Validator, decode, encode, mac, readdress, run_id,
+    ROBOT, TELEMETRY, VERSION, Packet, Validator, decode, encode, hello_payload, mac, readdress, run_id,
 )
 
 KEY = bytes(range(32))
@@ -97,6 +97,11 @@ def test_every_malformed_kind_is_dropped_and_counted(reason):
                 (encode(_packet(kind=EPISODE, payload=()), KEY), addr),
                 (encode(_packet(kind=END, payload=(float("inf"), 1.0)), KEY), addr),
                 (encode(_packet(send_time=float("nan")), KEY), addr)]
+    elif reason == "unpinned":
+        v = Validator(KEY, me=RELAY, peer=ROBOT, pin_on_hello=True)
+        hello = encode(_packet(kind=HELLO, dest=RELAY, payload=hello_payload(addr)), KEY)
+        sent = [(encode(_packet(dest=RELAY, seq=2), KEY), addr),  # telemetry before the handshake
+                (hello, ("127.0.0.1", 5001))]  # a HELLO from another address than it declares
     elif reason == "replayed":
         assert v.check(good, addr) is not None
         sent = [(good, addr), (good, addr)]
@@ -193,6 +198,16 @@ def test_a_missing_or_malformed_key_names_where_it_was_looked_for(tmp_path):
         Validator(b"short", me=ROBOT, peer=AGENT)
     with pytest.raises(ValueError, match="peer="):
         Validator(KEY, me=ROBOT, peer=ROBOT)
+
+
+def test_the_handshake_pins_the_declared_address_and_a_stolen_hello_pins_nothing():
+    v = Validator(KEY, me=RELAY, peer=ROBOT, pin_on_hello=True)
+    hello = encode(_packet(kind=HELLO, dest=RELAY, payload=hello_payload(("127.0.0.1", 4000))), KEY)
+    assert v.check(hello, ("127.0.0.1", 4001)) is None  # replayed first from elsewhere: refused, unseen
+    assert v.check(hello, ("127.0.0.1", 4000)) is not None and v.address == ("127.0.0.1", 4000)
+    assert v.check(encode(_packet(dest=RELAY, seq=2), KEY), ("127.0.0.1", 4000)) is not None
+    assert v.check(encode(_packet(dest=RELAY, seq=3), KEY), ("127.0.0.1", 4001)) is None
+    assert dict(v.dropped) == {"unpinned": 1, "wrong_address": 1}
 
 
 def test_hello_and_ack_lengths_are_checked():

@@ -16,7 +16,7 @@ import threading
 import time
 from collections import deque
 
-from .packets import HELLO, RELAY, Packet, Validator, encode
+from .packets import HELLO, RELAY, Packet, Validator, encode, hello_payload
 
 LOOPBACK = "127.0.0.1"
 now = time.monotonic
@@ -63,19 +63,11 @@ def recv(sock: socket.socket, validator: Validator):
     return raw, addr, t
 
 
-def hello_payload(sock: socket.socket) -> tuple:
-    """The address ``sock`` is bound to, as a HELLO's three float32-exact values
-    (the host's two 16-bit halves and the port): the relay pins the sender to
-    the address its authenticated HELLO declares."""
-    host, port = sock.getsockname()[:2]
-    ip = struct.unpack("!I", socket.inet_aton(host))[0]
-    return (float(ip >> 16), float(ip & 0xFFFF), float(port))
-
-
-def hello_address(payload) -> tuple:
-    """The ``(host, port)`` of a HELLO's payload (see :func:`hello_payload`)."""
-    hi, lo, port = (int(v) for v in payload)
-    return socket.inet_ntoa(struct.pack("!I", ((hi & 0xFFFF) << 16) | (lo & 0xFFFF))), port
+def hello_of(sock: socket.socket) -> tuple:
+    """The HELLO payload declaring the address ``sock`` is bound to
+    (:func:`~torchrl_teleop.link.packets.hello_payload`): the relay pins the
+    sender to the address its authenticated HELLO declares."""
+    return hello_payload(sock.getsockname()[:2])
 
 
 class Sender:
@@ -88,8 +80,8 @@ class Sender:
         self.sent: dict = {}
 
     def hello(self) -> float:
-        """Sends a HELLO declaring this endpoint's address (see :func:`hello_payload`)."""
-        return self.send(HELLO, 0, 0, hello_payload(self.sock))
+        """Sends a HELLO declaring this endpoint's address (see :func:`hello_of`)."""
+        return self.send(HELLO, 0, 0, hello_of(self.sock))
 
     def send(self, kind: int, episode: int, step: int, payload=(), send_time: float | None = None) -> float:
         self.seq += 1

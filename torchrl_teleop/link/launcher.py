@@ -105,6 +105,8 @@ def run_live(policy: str, link: LinkConfig, episodes: int = 20, seed: int = 0, m
         raise RuntimeError(f"the {name} process did not report {kind!r} in time")
 
     def handshake(side, seconds):
+        if side in out.get("pinned", {}):  # reported while the launcher waited for something else
+            return out["pinned"][side]
         try:
             return wait_for("relay", "pinned", time.time() + seconds, lambda d: d["side"] == side)
         except RuntimeError:

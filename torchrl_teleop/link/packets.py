@@ -68,6 +68,7 @@ from __future__ import annotations
 import hashlib
 import hmac
 import math
+import socket
 import struct
 from collections import Counter
 from dataclasses import dataclass
@@ -75,7 +76,7 @@ from dataclasses import dataclass
 __all__ = [
     "ACK", "AGENT", "BYE", "COMMAND", "DROP_REASONS", "END", "EPISODE", "HEADER_SIZE", "HELLO", "KINDS", "MAC_SIZE",
     "KEY_SIZE", "MAGIC", "MAX_PAYLOAD", "ORIGIN_KINDS", "PAYLOAD_SIZES", "Packet", "RELAY", "ROBOT", "ROLES", "TELEMETRY",
-    "VERSION", "Validator", "decode", "encode", "mac", "readdress", "run_id",
+    "VERSION", "Validator", "decode", "encode", "hello_address", "hello_payload", "mac", "readdress", "run_id",
 ]
 
 MAGIC = b"TLNK"
@@ -92,7 +93,7 @@ PAYLOAD_SIZES = {TELEMETRY: None, COMMAND: None, EPISODE: 3, ACK: 0, END: 2, HEL
 #: Why a datagram was dropped, the keys of :attr:`Validator.dropped` (``rx_overflow``: datagrams the
 #: kernel dropped because the receive queue was full, read from ``SO_RXQ_OVFL``).
 DROP_REASONS = ("wrong_address", "truncated", "bad_magic", "bad_version", "foreign_run", "bad_length", "bad_mac",
-                "bad_kind", "wrong_route", "bad_payload", "replayed")
+                "bad_kind", "wrong_route", "bad_payload", "unpinned", "replayed")
 
 _HEADER = struct.Struct("!4sBBBBHHQQIid")
 HEADER_SIZE = _HEADER.size  # 44
@@ -185,6 +186,33 @@ def decode(raw: bytes, key: bytes) -> tuple[Packet | None, str | None]:
         return None, "truncated"
 
 
+def hello_payload(address) -> tuple:
+    """A HELLO's payload: the sender's bound ``(host, port)`` as three
+    float32-exact values (the IPv4 address's two 16-bit halves, the port)."""
+    ip = struct.unpack("!I", socket.inet_aton(address[0]))[0]
+    return (float(ip >> 16), float(ip & 0xFFFF), float(address[1]))
+
+
+def hello_address(payload) -> tuple:
+    """The ``(host, port)`` a HELLO's payload declares (see :func:`hello_payload`).
+
+    Example:
+        >>> hello_address(hello_payload(("127.0.0.1", 40000)))
+        ('127.0.0.1', 40000)
+    """
+    hi, lo, port = (int(v) & 0xFFFF for v in payload)
+    return socket.inet_ntoa(struct.pack("!I", (hi << 16) | lo)), port
+
+
+def _declares(payload, addr) -> bool:
+    """The HELLO's declared address is ``addr`` (a declared ``0.0.0.0``: any host)."""
+    try:
+        host, port = hello_address(payload)
+        return port == int(addr[1]) and host in (addr[0], "0.0.0.0")
+    except (ValueError, TypeError, IndexError, OSError):
+        return False
+
+
 class Validator:
     """Decodes and checks the datagrams of one receiver; counts what it drops.
 
@@ -199,17 +227,23 @@ class Validator:
             given takes any length up to :data:`MAX_PAYLOAD`.
         address: the pinned sender address ``(host, port)`` (None: not yet;
             see :meth:`pin`); a host ``"0.0.0.0"`` matches any host.
+        pin_on_hello: while no address is pinned, accept only a HELLO sent
+            from the address its payload declares (:func:`hello_address`), and
+            pin that address (the relay's handshake); anything else is dropped
+            as ``unpinned``, before it can touch the replay window.
         window: how many sequence numbers back a sender's packets are still
             accepted out of order; older ones are counted as replayed.
     """
 
-    def __init__(self, key: bytes, me: int, peer: int, sizes: dict | None = None, address=None, window: int = 4096):
+    def __init__(self, key: bytes, me: int, peer: int, sizes: dict | None = None, address=None,
+                 pin_on_hello: bool = False, window: int = 4096):
         self.key = _check_key(key)
         if me not in ROLES or peer not in ORIGIN_KINDS or me == peer:
             raise ValueError(f"me={me!r} must be one of {sorted(ROLES)} and peer={peer!r} another of ROBOT, AGENT")
         self.me, self.peer, self.window = me, peer, int(window)
         self.sizes = {**PAYLOAD_SIZES, **(sizes or {})}
         self.address = None if address is None else (str(address[0]), int(address[1]))
+        self.pin_on_hello = bool(pin_on_hello)
         self.dropped: Counter = Counter()
         self.accepted = 0
         self._high = -1
@@ -248,9 +282,15 @@ class Validator:
                 or not math.isfinite(p.send_time):
             self.dropped["bad_payload"] += 1
             return None
+        handshake = self.address is None and self.pin_on_hello
+        if handshake and (p.kind != HELLO or addr is None or not _declares(p.payload, addr)):
+            self.dropped["unpinned"] += 1
+            return None
         if p.seq in self._seen or p.seq <= self._high - self.window:
             self.dropped["replayed"] += 1
             return None
+        if handshake:
+            self.pin(addr)
         self._seen.add(p.seq)
         if p.seq > self._high:
             self._high = p.seq

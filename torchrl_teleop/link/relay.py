@@ -39,7 +39,7 @@ import select
 from .keys import resolve_key
 from .model import LinkConfig
 from .packets import AGENT, COMMAND, HELLO, RELAY, ROBOT, TELEMETRY, Validator, readdress
-from ._net import LOOPBACK, Watchdog, bind_udp, hello_address, now, recv
+from ._net import LOOPBACK, Watchdog, bind_udp, now, recv
 
 __all__ = ["Shaper", "relay_main"]
 
@@ -83,7 +83,8 @@ def relay_main(cfg: dict, events, stop_event) -> None:
     for s in sides.values():
         s.setblocking(False)
     events.put(("relay", "ready", {side: s.getsockname() for side, s in sides.items()}))
-    validators = {"robot": Validator(key, me=RELAY, peer=ROBOT), "agent": Validator(key, me=RELAY, peer=AGENT)}
+    validators = {"robot": Validator(key, me=RELAY, peer=ROBOT, pin_on_hello=True),
+                  "agent": Validator(key, me=RELAY, peer=AGENT, pin_on_hello=True)}
     role = {"robot": ROBOT, "agent": AGENT}
     peers = {"robot": None, "agent": None}
     reported = set()
@@ -117,13 +118,8 @@ def relay_main(cfg: dict, events, stop_event) -> None:
                             reported.add(side)
                             events.put(("relay", "auth_failed", {"side": side, "dropped": dict(v.dropped)}))
                         continue
-                    if peers[side] is None:
-                        declared = hello_address(p.payload) if p.kind == HELLO else None
-                        if declared is None or not _same_address(declared, addr):
-                            v.dropped["unpinned"] += 1
-                            continue
-                        peers[side] = (addr[0], addr[1])
-                        v.pin(addr)
+                    if peers[side] is None:  # the side's handshake: its HELLO, from the address it declares
+                        peers[side] = v.address
                         events.put(("relay", "pinned", {"side": side, "address": peers[side]}))
                     if p.kind == HELLO:
                         continue
@@ -161,12 +157,6 @@ def relay_main(cfg: dict, events, stop_event) -> None:
             "no_peer": no_peer,
             "release_lateness_s": lateness,
         }))
-
-
-def _same_address(declared, addr) -> bool:
-    """``addr`` (where a HELLO came from) is the address it declares (a
-    declared host ``0.0.0.0``: bound to every interface, any host)."""
-    return int(declared[1]) == int(addr[1]) and declared[0] in (addr[0], "0.0.0.0")
 
 
 def _send(sock, raw, addr) -> bool:
