@@ -13,6 +13,14 @@ there and the two runs part; the diagnostic should put the first difference exac
 ``on_model_steps``.
 
     python benchmarks/live_link_ticks.py [--time-scales 0.15,0.5,4] [--runs 4] [--steps 50]
+    python benchmarks/live_link_ticks.py --auth     # only the cost of authentication per packet
+
+``--auth`` (also printed before the live runs) times, per packet, what a sender and a
+receiver spend on the wire format: the checksummed format of before (CRC-32, no key:
+reimplemented here as the baseline), the link's keyed BLAKE2b-128 (``packets.encode`` and
+``Validator.check``, with the relay's re-addressing for the next hop), and HMAC-SHA256 in its
+place, for a command (3 values) and a telemetry packet (37). Compare only the ratios of one run
+(same CPU, same load).
 """
 
 from __future__ import annotations
@@ -39,6 +47,92 @@ def in_process_commands(link, steps: int, seed: int) -> np.ndarray:
     return td["next", "applied_action"][0].numpy()
 
 
+def auth_costs(n: int = 20000, repeats: int = 5) -> list[dict]:
+    """Microseconds per packet (best of ``repeats`` runs of ``n``) to encode and to check one."""
+    import hashlib
+    import hmac
+    import struct
+    import time
+    import zlib
+
+    from torchrl_teleop.link.packets import (
+        AGENT, COMMAND, RELAY, ROBOT, TELEMETRY, Packet, Validator, decode, encode, readdress,
+    )
+
+    key = bytes(range(32))
+    header_v1 = struct.Struct("!4sBBHQQIid")
+
+    def v1_encode(seq, payload):
+        body = header_v1.pack(b"TLNK", 1, COMMAND, len(payload), 7, seq, 0, 5, 1.5)
+        body += struct.pack(f"!{len(payload)}f", *payload)
+        return body + struct.pack("!I", zlib.crc32(body))
+
+    def v1_check(raw):
+        fields = header_v1.unpack_from(raw)
+        (crc,) = struct.unpack_from("!I", raw, len(raw) - 4)
+        ok = zlib.crc32(raw[:-4]) == crc
+        return ok and struct.unpack_from(f"!{fields[3]}f", raw, header_v1.size)
+
+    def hmac_encode(seq, payload):
+        body = header_v1.pack(b"TLNK", 1, COMMAND, len(payload), 7, seq, 0, 5, 1.5)
+        body += struct.pack(f"!{len(payload)}f", *payload)
+        return body + hmac.new(key, body, hashlib.sha256).digest()[:16]
+
+    def hmac_check(raw):
+        fields = header_v1.unpack_from(raw)
+        ok = hmac.compare_digest(hmac.new(key, raw[:-16], hashlib.sha256).digest()[:16], raw[-16:])
+        return ok and struct.unpack_from(f"!{fields[3]}f", raw, header_v1.size)
+
+    def best(fn):
+        times = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            fn()
+            times.append(time.perf_counter() - t0)
+        return min(times) / n * 1e6
+
+    rows = []
+    for name, size, kind, origin in (("command", 3, COMMAND, AGENT), ("telemetry", 37, TELEMETRY, ROBOT)):
+        payload = tuple(float(i) / 7 for i in range(size))
+        raws_v1 = [v1_encode(i, payload) for i in range(n)]
+        raws_h = [hmac_encode(i, payload) for i in range(n)]
+        packets = [Packet(kind, i + 1, 0, 5, 1.5, payload, origin, RELAY) for i in range(n)]
+        raws = [encode(p, key) for p in packets]
+        out = {"packet": f"{name} ({size} values)", "bytes v1 / v2": f"{len(raws_v1[0])} / {len(raws[0])}"}
+        out["crc32 encode"] = best(lambda: [v1_encode(i, payload) for i in range(n)])
+        out["crc32 check"] = best(lambda: [v1_check(r) for r in raws_v1])
+        out["hmac-sha256 encode"] = best(lambda: [hmac_encode(i, payload) for i in range(n)])
+        out["hmac-sha256 check"] = best(lambda: [hmac_check(r) for r in raws_h])
+        out["blake2b encode"] = best(lambda: [encode(p, key) for p in packets])
+
+        def check_all():
+            v = Validator(key, me=RELAY, peer=origin, window=2 * n)
+            for r in raws:
+                v.check(r)
+        out["blake2b check"] = best(check_all)
+        out["blake2b relay hop"] = best(lambda: [readdress(r, AGENT, key) for r in raws])
+        assert decode(raws[0], key)[0] is not None
+        rows.append(out)
+    return rows
+
+
+def print_auth_costs(rows: list[dict]) -> None:
+    cols = ["crc32 encode", "crc32 check", "hmac-sha256 encode", "hmac-sha256 check", "blake2b encode",
+            "blake2b check", "blake2b relay hop"]
+    print("Cost of authentication, us per packet (best of 5 x 20000; ratio to CRC-32's encode + check in "
+          "parentheses for the totals)\n")
+    print("| packet | bytes v1 / v2 | " + " | ".join(cols) + " | total CRC-32 | total HMAC-SHA256 | "
+          "total BLAKE2b (+ relay hop) |")
+    print("| --- | ---: | " + " | ".join("---:" for _ in cols) + " | ---: | ---: | ---: |")
+    for r in rows:
+        crc = r["crc32 encode"] + r["crc32 check"]
+        hm = r["hmac-sha256 encode"] + r["hmac-sha256 check"]
+        b2 = r["blake2b encode"] + r["blake2b check"] + r["blake2b relay hop"]
+        print(f"| {r['packet']} | {r['bytes v1 / v2']} | " + " | ".join(f"{r[c]:.2f}" for c in cols)
+              + f" | {crc:.2f} (1.0) | {hm:.2f} ({hm / crc:.1f}) | {b2:.2f} ({b2 / crc:.1f}) |")
+    print()
+
+
 def _p50_max(d: dict) -> str:
     return f"{d['p50']:.1f} / {d['max']:.1f}" if d.get("n") else "-"
 
@@ -51,6 +145,7 @@ def main(argv=None) -> list[dict]:
     p.add_argument("--runs", type=int, default=4, help="live episodes per time scale (>= 1)")
     p.add_argument("--steps", type=int, default=50, help="the episode's step limit (>= 10)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--auth", action="store_true", help="only time the authentication per packet")
     args = p.parse_args(argv)
     try:
         scales = [float(x) for x in args.time_scales.split(",")]
@@ -60,8 +155,13 @@ def main(argv=None) -> list[dict]:
         p.error(f"--time-scales must all be > 0, got {args.time_scales!r}")
     if args.runs < 1 or args.steps < 10:
         p.error(f"--runs must be >= 1 and --steps >= 10, got {args.runs} and {args.steps}")
+    print(f"CPU: {cpu_model()}\n")
+    auth = auth_costs()
+    print_auth_costs(auth)
+    if args.auth:
+        return auth
     rows = []
-    print(f"CPU: {cpu_model()}; c-6 link, shipped policy bsac_d6, seed {args.seed}\n")
+    print(f"c-6 link, shipped policy bsac_d6, seed {args.seed}\n")
     print("| time scale | margin ms | run | steps | on_model_steps | first differing tick | agree before it | "
           "agent sent after its tick ms p50 / max | relay released after due ms p50 / max |")
     print("| ---: | ---: | ---: | ---: | ---: | ---: | --- | ---: | ---: |")

@@ -65,6 +65,7 @@ Example:
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import hmac
 import math
@@ -130,6 +131,7 @@ def mac(key: bytes, body: bytes) -> bytes:
     return hashlib.blake2b(body, key=key, digest_size=MAC_SIZE).digest()
 
 
+@functools.lru_cache(maxsize=16)
 def run_id(key: bytes) -> int:
     """The public 64-bit id of the run of ``key`` (one-way: it tells nothing of the key)."""
     d = hashlib.blake2b(b"torchrl-teleop run id", key=_check_key(key), digest_size=8).digest()
@@ -138,13 +140,13 @@ def run_id(key: bytes) -> int:
 
 def encode(p: Packet, key: bytes) -> bytes:
     """The datagram of ``p`` (its payload as float32), authenticated under ``key``."""
-    key = _check_key(key)
+    rid = run_id(key)  # checks the key (once per key)
     n = len(p.payload)
     if n > MAX_PAYLOAD:
         raise ValueError(f"payload of {n} values; at most {MAX_PAYLOAD}")
     if p.origin not in ORIGIN_KINDS or p.dest not in ROLES:
         raise ValueError(f"origin={p.origin!r} must be ROBOT or AGENT and dest={p.dest!r} one of {sorted(ROLES)}")
-    body = _HEADER.pack(MAGIC, VERSION, p.kind, p.origin, p.dest, n, 0, run_id(key), p.seq % _U64, p.episode, p.step,
+    body = _HEADER.pack(MAGIC, VERSION, p.kind, p.origin, p.dest, n, 0, rid, p.seq % _U64, p.episode, p.step,
                         p.send_time)
     body += struct.pack(f"!{n}f", *p.payload)
     return body + mac(key, body)
@@ -278,8 +280,8 @@ class Validator:
             self.dropped["wrong_route"] += 1
             return None
         want = self.sizes.get(p.kind)
-        if (want is not None and len(p.payload) != want) or not all(math.isfinite(v) for v in p.payload) \
-                or not math.isfinite(p.send_time):
+        # float32 values sum far below float64's range: the sum is finite iff every value is
+        if (want is not None and len(p.payload) != want) or not math.isfinite(sum(p.payload) + p.send_time):
             self.dropped["bad_payload"] += 1
             return None
         handshake = self.address is None and self.pin_on_hello
