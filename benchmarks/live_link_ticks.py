@@ -104,6 +104,7 @@ def auth_costs(n: int = 20000, repeats: int = 5) -> list[dict]:
         out["hmac-sha256 encode"] = best(lambda: [hmac_encode(i, payload) for i in range(n)])
         out["hmac-sha256 check"] = best(lambda: [hmac_check(r) for r in raws_h])
         out["blake2b encode"] = best(lambda: [encode(p, key) for p in packets])
+        out["blake2b decode"] = best(lambda: [decode(r, key) for r in raws])
 
         def check_all():
             v = Validator(key, me=RELAY, peer=origin, window=2 * n)
@@ -118,18 +119,22 @@ def auth_costs(n: int = 20000, repeats: int = 5) -> list[dict]:
 
 def print_auth_costs(rows: list[dict]) -> None:
     cols = ["crc32 encode", "crc32 check", "hmac-sha256 encode", "hmac-sha256 check", "blake2b encode",
-            "blake2b check", "blake2b relay hop"]
-    print("Cost of authentication, us per packet (best of 5 x 20000; ratio to CRC-32's encode + check in "
-          "parentheses for the totals)\n")
+            "blake2b decode", "blake2b check", "blake2b relay hop"]
+    print("Cost per packet, us (best of 5 x 20000). 'check' of CRC-32 and HMAC-SHA256 and BLAKE2b 'decode': the "
+          "tag and the unpacking; BLAKE2b 'check': the link's whole Validator (route, payload, replay window); "
+          "'relay hop': the relay's re-addressing. Totals: encode + decode (check for CRC-32 / HMAC), the ratio "
+          "to CRC-32's in parentheses; 'one way': encode, the relay's check and hop, the receiver's check.\n")
     print("| packet | bytes v1 / v2 | " + " | ".join(cols) + " | total CRC-32 | total HMAC-SHA256 | "
-          "total BLAKE2b (+ relay hop) |")
-    print("| --- | ---: | " + " | ".join("---:" for _ in cols) + " | ---: | ---: | ---: |")
+          "total BLAKE2b | one way, BLAKE2b link |")
+    print("| --- | ---: | " + " | ".join("---:" for _ in cols) + " | ---: | ---: | ---: | ---: |")
     for r in rows:
         crc = r["crc32 encode"] + r["crc32 check"]
         hm = r["hmac-sha256 encode"] + r["hmac-sha256 check"]
-        b2 = r["blake2b encode"] + r["blake2b check"] + r["blake2b relay hop"]
+        b2 = r["blake2b encode"] + r["blake2b decode"]
+        way = r["blake2b encode"] + 2 * r["blake2b check"] + r["blake2b relay hop"]
         print(f"| {r['packet']} | {r['bytes v1 / v2']} | " + " | ".join(f"{r[c]:.2f}" for c in cols)
-              + f" | {crc:.2f} (1.0) | {hm:.2f} ({hm / crc:.1f}) | {b2:.2f} ({b2 / crc:.1f}) |")
+              + f" | {crc:.2f} (1.0) | {hm:.2f} ({hm / crc:.1f}) | {b2:.2f} ({b2 / crc:.1f}) | {way:.2f} "
+                f"({way / (2 * crc):.1f} x the old link's two checksummed legs) |")
     print()
 
 

@@ -14,7 +14,10 @@ direction (``--link c-d`` or ``r-d`` as the delay model names them, plus loss, b
 reordering, duplicates, or a trace of one-way delays in ms); the agent builds the
 augmented state from what arrived and sends a command at every tick. Episode ``i`` starts
 from the initial state of episode ``i`` of ``recipes/evaluate.py --seed S`` (the same
-initial states). Everything binds to 127.0.0.1 unless ``--host`` says otherwise.
+initial states). Everything binds to 127.0.0.1 unless ``--host`` says otherwise. Every
+datagram is authenticated under a key made for the run (``--key-file``: read it from a file),
+and the robot applies zero torque once its newest command is ``--watchdog`` steps past due
+(docs/live_link.md).
 
 By default the link's random parts (jitter, loss) replay the draws of the in-process
 evaluation of the same seed and episodes (``--no-paired``: the relay draws its own).

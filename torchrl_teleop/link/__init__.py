@@ -1,13 +1,17 @@
 """A teleoperation link over real sockets: robot, relay and ground agent in three processes.
 
-- :mod:`~torchrl_teleop.link.packets`: the versioned, checksummed wire format;
-  malformed, foreign and replayed datagrams are dropped and counted.
+- :mod:`~torchrl_teleop.link.packets`: the versioned, authenticated wire format
+  (keyed BLAKE2b per datagram, per hop); malformed, forged, misrouted and
+  replayed datagrams are dropped and counted.
+- :mod:`~torchrl_teleop.link.keys`: the run's secret key (made per run, or read
+  from a file or ``$TELEOP_LINK_KEY``), never sent on the wire.
 - :mod:`~torchrl_teleop.link.model`: :class:`LinkConfig`, the link in the
   transforms' terms (``d_o``, ``d_a``, jitter in steps, loss, blackouts,
   reordering, duplicates, traces in ms), and its in-process twin.
 - :mod:`~torchrl_teleop.link.relay`: the process that shapes each direction.
 - :mod:`~torchrl_teleop.link.robot`: FreeFloating stepped on a wall clock,
-  hold-last on the newest command.
+  hold-last on the newest command, and a command watchdog (zero torque once the
+  held command is ``LinkConfig.watchdog`` steps past due).
 - :mod:`~torchrl_teleop.link.agent`: the augmented state (built by
   AugmentState itself), the policy, the commands and their latency.
 - :mod:`~torchrl_teleop.link.launcher`: :func:`run_live`.
