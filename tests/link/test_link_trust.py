@@ -264,21 +264,14 @@ def test_relay_stopped_for_5_s_the_watchdog_holds_zero_torque():
     """SIGSTOP on the relay for 5 s mid-episode: the robot applies zero torque (counted per
     episode, flagged in the summary) and never a command older than the watchdog's limit."""
     link = LinkConfig.named("c-6")
-    done = threading.Event()
+    done, first_over = threading.Event(), threading.Event()
     stopped = []
 
     def pause_relay():
-        deadline = time.time() + 300
-        by = {}
-        while time.time() < deadline and not done.is_set() and "teleop-robot" not in by:
-            by = {p.name: p for p in mp.active_children()}  # the launcher's processes, started here
-            time.sleep(0.1)
-        if "teleop-robot" not in by:
+        # Two seconds into episode 1 (zero torque: 250 steps, 10 s), so the 5 s fall inside it.
+        if not first_over.wait(300) or done.wait(2.0):
             return
-        done.wait(12)  # the robot's first episode is under way (zero torque: 250 steps, 10 s each)
-        if done.is_set():
-            return
-        relay = by["teleop-relay"]
+        relay = {p.name: p for p in mp.active_children()}["teleop-relay"]  # the launcher's, started here
         os.kill(relay.pid, signal.SIGSTOP)
         stopped.append(time.monotonic())
         time.sleep(5)
@@ -287,7 +280,8 @@ def test_relay_stopped_for_5_s_the_watchdog_holds_zero_torque():
     th = threading.Thread(target=pause_relay, daemon=True)
     th.start()
     try:
-        res = run_live("zero", link, episodes=3, seed=0, record=True, timeout_s=400)
+        res = run_live("zero", link, episodes=2, seed=0, record=True, timeout_s=400,
+                       progress=lambda rec: first_over.set())
     finally:
         done.set()
         th.join(timeout=10)
@@ -296,7 +290,7 @@ def test_relay_stopped_for_5_s_the_watchdog_holds_zero_torque():
     assert res["watchdog"]["command_limit_steps"] == limit == 6
     assert res["watchdog"]["steps"] > 5 / link.period - 2 * limit  # most of the 5 s: about 125 ticks
     flagged = [e for e in res["per_episode"] if e["watchdog"]]
-    assert flagged and [e["episode"] for e in flagged] == res["watchdog"]["episodes"]
+    assert [e["episode"] for e in flagged] == res["watchdog"]["episodes"] == [1]
     assert sum(e["watchdog_steps"] for e in flagged) == res["watchdog"]["steps"]
     for rec in res["episodes_log"]["robot"]:
         assert rec["oldest_command_applied"] <= limit
