@@ -34,7 +34,7 @@ from torchrl_teleop.files import cpu_model
 
 
 def in_process_commands(link, steps: int, seed: int) -> np.ndarray:
-    from torchrl_teleop import pretrained
+    from torchrl_teleop.policies import pretrained
     from torchrl_teleop.link.inprocess import in_process_env
 
     env = in_process_env(link, 1, seed, history=6)

@@ -43,9 +43,9 @@ from torchrl_teleop.env_factory import INITIAL_COMMANDS, DelayConfig
 from torchrl_teleop.evaluation import evaluate
 from torchrl_teleop.files import atomic_write_json
 from torchrl_teleop.policies import check_policy_covers, load_policy
-from torchrl_teleop.policies import export_reference_policy, policy_env
+from torchrl_teleop.policies import policy_env
 from torchrl_teleop.scenarios import HELD_OUT_SEED
-from torchrl_teleop.trainers.checkpoint import is_checkpoint
+from torchrl_teleop.trainers.checkpoint import export_reference_policy, is_checkpoint
 from torchrl_teleop.trainers.run_folder import BEST_POLICY_FILE, CHECKPOINT_FILE, POLICY_FILE
 
 
@@ -55,7 +55,7 @@ def parse_args(argv=None):
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("policy", nargs="?", help="a policy file (policy.pt of a run, results/*_policy.pt), a run folder "
                                               "(its policy.pt) or a shipped name (bsac_d6, see --name)")
-    src.add_argument("--name", help="a shipped policy by name (torchrl_teleop.pretrained.list_policies())")
+    src.add_argument("--name", help="a shipped policy by name (torchrl_teleop.policies.pretrained.list_policies())")
     p.add_argument("--episodes", type=int, default=100, help='deterministic episodes')
     p.add_argument("--seed", type=int, default=0, help=f"the episodes' seed (held-out results use {HELD_OUT_SEED})")
     p.add_argument("--json", metavar="OUT", help="write the result and the link it ran under to OUT")
@@ -79,7 +79,7 @@ def parse_args(argv=None):
 
 def _shipped():
     try:
-        from torchrl_teleop import pretrained
+        from torchrl_teleop.policies import pretrained
 
         return pretrained.list_policies()
     except FileNotFoundError:
@@ -89,7 +89,7 @@ def _shipped():
 def resolve_policy(policy: str | None, name: str | None) -> str:
     """The policy file that ``policy`` (a file, a run folder or a shipped name) or ``--name``
     means, or a ValueError that says what to pass instead."""
-    from torchrl_teleop import pretrained
+    from torchrl_teleop.policies import pretrained
 
     if name is not None or (policy is not None and not Path(policy).exists() and policy in _shipped()):
         key = name if name is not None else policy

@@ -8,7 +8,7 @@
     MUJOCO_GL=egl python recipes/render_rollout.py --name bsac_d6_obstacles --obstacle-layout beyond --out runs/gifs/beyond.gif
 
 A policy comes from a file (``--policy``) or by its shipped name (``--name``, see
-``torchrl_teleop.pretrained.list_policies()``) and acts under the delay configuration it was
+``torchrl_teleop.policies.pretrained.list_policies()``) and acts under the delay configuration it was
 trained with, in the env it was trained in (``--obstacles``/``--obstacle-layout`` change the
 spheres). The fault flags add the robustness suite's transforms (recipes/evaluate_robustness.py)
 where it puts them: robot-side faults before the link, downlink faults after it. The frames show
@@ -51,7 +51,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--policy", help="a policy file written by recipes/bsac_freefloating.py")
-    src.add_argument("--name", help="a shipped policy by name (torchrl_teleop.pretrained.list_policies())")
+    src.add_argument("--name", help="a shipped policy by name (torchrl_teleop.policies.pretrained.list_policies())")
     src.add_argument("--scripted", action="store_true", help="the delay-free Jacobian controller")
     p.add_argument("--seed", type=int, default=0, help="the episode's seed")
     p.add_argument("--steps", type=int, default=250, help='control steps to render (an episode is 250)')
@@ -92,7 +92,7 @@ def parse_args(argv=None) -> argparse.Namespace:
         p.error(str(err))
     if args.policy is not None and not os.path.isfile(args.policy):
         p.error(f"--policy {args.policy}: no such file (a run's policy.pt or policy_best.pt, results/*_policy.pt); "
-                "a shipped policy goes by --name (torchrl_teleop.pretrained.list_policies())")
+                "a shipped policy goes by --name (torchrl_teleop.policies.pretrained.list_policies())")
     if args.scripted and scenario:
         p.error(f"the fault flags need a policy (--policy or --name); --scripted runs without a link: got {scenario}")
     return args
@@ -145,7 +145,7 @@ def _obstacles(args, trained):
 def build(args):
     """The env, the actor and the caption prefix of a policy run (``--policy`` or ``--name``)."""
     if args.name is not None:
-        from torchrl_teleop import pretrained
+        from torchrl_teleop.policies import pretrained
 
         try:
             policy = pretrained.load(args.name)

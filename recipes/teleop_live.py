@@ -117,7 +117,7 @@ def policy_env_kwargs(spec: str) -> dict:
         from torchrl_teleop.policies import load_policy
 
         return dict(load_policy(spec)[1].get("env_kwargs") or {})
-    from torchrl_teleop import pretrained
+    from torchrl_teleop.policies import pretrained
 
     return dict(pretrained.load(spec).env_kwargs)
 

@@ -12,8 +12,7 @@ where                     what
 ``algorithms``            the algorithm registry (:class:`~torchrl_teleop.algorithms.AlgorithmSpec`)
 ``env_factory``           :class:`~torchrl_teleop.env_factory.DelayConfig` and ``make_env``
 ``evaluation``            batched deterministic evaluation
-``policies``              policy files (save, load, check)
-``pretrained``            the shipped policies
+``policies``              policy files (save, load, check); ``policies.pretrained``: the shipped policies
 ``scenarios``             the named links (``c-6``, ``r-32``) and the held-out seed
 ``files``                 atomic writes and provenance
 ========================= ==========================================================================

@@ -28,6 +28,7 @@ MOVED = {
     "torchrl_teleop.configs": "torchrl_teleop.trainers.components",
     "torchrl_teleop.controllers": "torchrl_teleop.modules.controllers",
     "torchrl_teleop.gym_wrappers": "torchrl_teleop.envs.wrappers",
+    "torchrl_teleop.pretrained": "torchrl_teleop.policies.pretrained",
 }
 #: old modules that gathered names of others -> {name: the module that owns it}.
 SPLIT = {

@@ -147,12 +147,9 @@ def _gain_dicts(path: Path):
 
 
 def test_predictive_gains_are_written_once():
-    """Only modules.controllers writes the gains; link/agent.py's copy, while it has one,
-    must equal them."""
+    """Only modules.controllers writes the gains."""
     copies = {_rel(p): _gain_dicts(p) for p in _sources()}
     assert [g for _, g in copies.pop("modules/controllers.py")] == [PREDICTIVE_GAINS]
-    for _, gains in copies.pop("link/agent.py", []):
-        assert gains == PREDICTIVE_GAINS
     assert not {k: v for k, v in copies.items() if v}, "read modules.controllers.PREDICTIVE_GAINS instead"
 
 

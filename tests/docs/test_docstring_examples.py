@@ -19,7 +19,7 @@ WITH_EXAMPLES = {
     "torchrl_teleop.envs",
     "torchrl_teleop.envs._obstacles",
     "torchrl_teleop.envs.wrappers",
-    "torchrl_teleop.pretrained",
+    "torchrl_teleop.policies.pretrained",
     "torchrl_teleop._checks",
     "torchrl_teleop._compat",
     "torchrl_teleop.algorithms",

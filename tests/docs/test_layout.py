@@ -7,7 +7,6 @@ training entry point stays short and the package keeps few public flat modules."
 import ast
 from pathlib import Path
 
-import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
 LIB = ROOT / "torchrl_teleop"
@@ -166,8 +165,23 @@ def test_the_training_entry_point_is_short():
     assert len(lines) <= 120, len(lines)
 
 
-@pytest.mark.xfail(strict=True, reason="policies.py and pretrained.py are to merge into a subpackage; until then "
-                                       "the package has 7 public flat modules")
 def test_few_public_flat_modules():
     flat = sorted(p.stem for p in LIB.glob("*.py") if not p.stem.startswith("_"))
     assert len(flat) <= 6, flat
+
+
+def test_no_re_export_hub():
+    """A module whose only code is imports of other modules' names (as ``experiment.py`` was) is
+    a hub; a package's ``__init__`` exporting its own submodules is not."""
+    hubs = []
+    for path in LIB.rglob("*.py"):
+        if path.name == "__init__.py" or path.stem == "_moved":
+            continue
+        body = [n for n in ast.parse(path.read_text()).body
+                if not (isinstance(n, ast.Expr) and isinstance(n.value, ast.Constant))]  # the docstring
+        code = [n for n in body if not isinstance(n, (ast.Import, ast.ImportFrom))
+                and not (isinstance(n, ast.Assign) and any(getattr(t, "id", "") == "__all__" for t in n.targets))]
+        imported = [n for n in body if isinstance(n, ast.ImportFrom) and (n.module or "").startswith("torchrl_teleop")]
+        if imported and not code:
+            hubs.append(str(path.relative_to(ROOT)))
+    assert not hubs, hubs

@@ -70,7 +70,7 @@ def test_augmented_state_equals_augment_state_for_the_same_packet_history(d_o, e
 def test_held_state_policy_in_process_equals_library_evaluate():
     """The agent's construction of x_t, run in one process on the downlink transform's
     held observation, gives evaluate's episodes exactly; so does in_process_evaluate."""
-    from torchrl_teleop import pretrained
+    from torchrl_teleop.policies import pretrained
 
     p = pretrained.load("bsac_d6")
     episodes, seed, max_steps = 6, 0, 60

@@ -33,7 +33,7 @@ def test_live_episode_applies_the_in_process_commands():
     ticks alone, not from the commands), so the comparison covers exactly the
     ticks the link kept; a run whose prefix is too short to say much is run again.
     """
-    from torchrl_teleop import pretrained
+    from torchrl_teleop.policies import pretrained
 
     # Four times slower than real time: a margin of 80 ms for the processes' scheduling.
     link = LinkConfig.named("c-6", time_scale=4.0)

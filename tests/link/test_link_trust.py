@@ -29,7 +29,7 @@ from torchrl_teleop.link.inprocess import in_process_env, in_process_evaluate
 from torchrl_teleop.link.keys import new_key, write_key_file
 from torchrl_teleop.link.launcher import handshake_error
 from torchrl_teleop.link.packets import (
-    AGENT, COMMAND, END, EPISODE, HEADER_SIZE, HELLO, MAC_SIZE, RELAY, ROBOT, TELEMETRY, Packet, Validator, encode,
+    AGENT, EPISODE, HEADER_SIZE, HELLO, MAC_SIZE, RELAY, ROBOT, Packet, Validator, encode,
 )
 from torchrl_teleop.link.relay import relay_main
 
@@ -308,7 +308,7 @@ def test_the_in_process_twin_applies_the_watchdog_as_the_live_robot():
     watchdog steps."""
     link = LinkConfig(Direction(3), Direction(3, blackout=(8, 40)), time_scale=4.0, name="c-6 uplink blackout")
     steps, seed = 50, 0
-    from torchrl_teleop import pretrained
+    from torchrl_teleop.policies import pretrained
 
     env = in_process_env(link, 1, seed, history=6)
     torch.manual_seed(seed)

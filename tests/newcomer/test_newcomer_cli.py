@@ -66,7 +66,7 @@ def test_every_flag_has_help(name, monkeypatch):
 def test_evaluate_and_render_rollout_agree_on_name(monkeypatch):
     import torch
 
-    from torchrl_teleop import pretrained
+    from torchrl_teleop.policies import pretrained
     from torchrl_teleop.policies import load_policy
 
     for name in ("evaluate", "render_rollout"):

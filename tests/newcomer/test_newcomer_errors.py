@@ -10,7 +10,7 @@ import pytest
 import torch
 from _recipes import load_recipe
 
-from torchrl_teleop import pretrained
+from torchrl_teleop.policies import pretrained
 from torchrl_teleop.modules.controllers import DelayedJacobianController, PredictiveController
 from torchrl_teleop.env_factory import DelayConfig, make_env
 from torchrl_teleop.trainers.config import compose_config, validate

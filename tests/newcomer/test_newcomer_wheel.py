@@ -74,7 +74,7 @@ def test_the_installed_wheel_finds_its_policies_and_cards(installed, tmp_path):
     _, site = installed
     lines = _run(installed, """
         import torchrl_teleop
-        from torchrl_teleop import pretrained
+        from torchrl_teleop.policies import pretrained
         print(torchrl_teleop.__file__)
         print(pretrained.results_dir())
         print(pretrained.list_policies())
@@ -89,7 +89,7 @@ def test_the_installed_wheel_finds_its_policies_and_cards(installed, tmp_path):
 def test_pretrained_load_and_evaluate_from_an_installed_wheel(installed, tmp_path):
     _, site = installed
     lines = _run(installed, """
-        from torchrl_teleop import pretrained
+        from torchrl_teleop.policies import pretrained
         policy = pretrained.load("bsac_d6")
         print(policy.path)
         print(policy.evaluate(episodes=2, seed=0)["episodes"])

@@ -11,7 +11,7 @@ import yaml
 from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from torchrl_teleop import pretrained
+from torchrl_teleop.policies import pretrained
 from torchrl_teleop.env_factory import DelayConfig, make_env
 from torchrl_teleop.envs.wrappers import DelayWrapper
 from torchrl_teleop.transforms import ObservationNoise

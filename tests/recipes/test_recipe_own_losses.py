@@ -76,7 +76,7 @@ def test_the_algorithm_list_names_the_new_losses():
 def test_vdpo_reference_policy_is_exported_from_the_checkpoint(tmp_path, recipe, monkeypatch):
     """The reference actor of the checkpoint becomes a delay-free "sac" policy file with the same
     weights, evaluated undelayed by recipes/evaluate.py --reference; other runs are refused."""
-    from torchrl_teleop.policies import export_reference_policy
+    from torchrl_teleop.trainers.checkpoint import export_reference_policy
 
     out = tmp_path / "vdpo"
     recipe.main(["algorithm=vdpo", "collector.total_frames=200", f"run.out_dir={out}", *SMALL])

@@ -7,7 +7,7 @@ import imageio.v2 as imageio
 import pytest
 import torch
 
-from torchrl_teleop import pretrained
+from torchrl_teleop.policies import pretrained
 from torchrl_teleop.envs import BaseMass
 from torchrl_teleop.transforms import CommInterruption, ObservationNoise, PacketLoss, PeriodicJointFailure
 from _recipes import load_recipe

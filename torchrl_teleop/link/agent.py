@@ -38,7 +38,6 @@ Example (the augmented state of the shipped c-6 policy, from held telemetry):
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import torch
@@ -53,8 +52,6 @@ from .packets import AGENT, BYE, COMMAND, END, EPISODE, ROBOT, TELEMETRY, ACK, V
 __all__ = ["AugmentedStateBuilder", "HoldLast", "MAX_REOFFERS", "Reoffered", "agent_main", "check_offer", "make_controller",
            "run_offers"]
 
-#: The predictive controller's tuned gains (results/classical/tuning.json).
-PREDICTIVE_GAINS = {"gain": 3.0, "vmax": 0.5, "kd": 6.0}
 #: How many times in a row one episode may be re-offered before the agent gives it up.
 MAX_REOFFERS = 100
 #: The longest lead (s) and episode (steps) an offer may announce.
@@ -208,7 +205,8 @@ def make_controller(spec: str, link) -> _Controller:
     tuned gains), ``"jacobian"`` (the naive law on the held observation) or
     ``"zero"`` (zero torque). The history ``K`` of a policy is its own; a
     controller's is the link's (``d_o + xi_o + d_a + xi_a``)."""
-    from torchrl_teleop.modules.controllers import DelayedJacobianController, JacobianLaw, PredictiveController
+    from torchrl_teleop.modules.controllers import (PREDICTIVE_GAINS, DelayedJacobianController, JacobianLaw,
+                                                    PredictiveController)
     from torchrl_teleop.algorithms import FORECAST_ALGORITHMS, POLICY_KEY
     from torchrl_teleop.env_factory import DelayConfig
     from torchrl_teleop.policies import load_policy
@@ -217,21 +215,18 @@ def make_controller(spec: str, link) -> _Controller:
     delay = link.delay_config()
     if spec in ("predictive", "jacobian", "zero"):
         if spec == "predictive":
-            gains = PREDICTIVE_GAINS
-            tuning = Path(__file__).resolve().parents[2] / "results" / "classical" / "tuning.json"
-            if tuning.exists():
-                gains = json.loads(tuning.read_text())["gains"]["predictive"]
+            gains = dict(PREDICTIVE_GAINS)  # tuned: results/classical/tuning.json (tests check they agree)
             module = PredictiveController(delay, law=JacobianLaw(**gains))
             return _Controller(module, "augmented", delay.required_history, "link", spec, {"gains": gains})
         if spec == "jacobian":
-            return _Controller(DelayedJacobianController(law=JacobianLaw(1.5, 0.25, 3.0)), "observation", None,
+            return _Controller(DelayedJacobianController(law=JacobianLaw()), "observation", None,
                                "link", spec, {})
         return _Controller(_Zero(), "observation", None, "link", spec, {})
     if spec.endswith(".pt") or Path(spec).is_file():
         actor, meta = load_policy(spec)
         name = spec
     else:
-        from torchrl_teleop import pretrained
+        from torchrl_teleop.policies import pretrained
 
         p = pretrained.load(spec)
         actor, meta, name = p.actor, p.meta, spec

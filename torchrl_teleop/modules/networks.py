@@ -32,7 +32,7 @@ import math
 from collections.abc import Sequence
 
 import torch
-from tensordict import TensorDict
+from tensordict import TensorDict  # noqa: F401  (the docstring examples use it)
 from tensordict.nn import InteractionType, NormalParamExtractor, TensorDictModule
 from torch import nn
 
@@ -138,7 +138,7 @@ class _InputCheck:
                 f"the actor reads {self.in_key!r} of size {self.in_dim}, got size {x.shape[-1] if x.ndim else None}: "
                 "the env is not the one it was built for (another link, history K or observation?). An "
                 "augmented-state policy reads observation + K x action + 1 values: run it under a link its K covers, "
-                "built as it was trained (torchrl_teleop.pretrained: policy.make_env(); a policy file: the delay in "
+                "built as it was trained (torchrl_teleop.policies.pretrained: policy.make_env(); a policy file: the delay in "
                 "its metadata, see recipes/evaluate.py)"
             )
 

@@ -13,7 +13,6 @@ Example:
 from __future__ import annotations
 
 from dataclasses import asdict, replace
-from pathlib import Path
 
 import torch
 from torchrl.data import Composite
@@ -288,78 +287,3 @@ def load_policy(path, action_spec=None):
     except Exception as e:
         raise ValueError(f"{path}: the weights do not fit the network its metadata describes ({str(e)[:200]})") from None
     return actor, meta
-
-
-#: The checkpoint key prefix of VDPO's reference actor (``VDPOLoss.reference_actor_network``).
-_REFERENCE_PREFIX = "reference_sac.actor_network."
-
-
-def export_reference_policy(run, out=None):
-    """Writes VDPO's reference policy, held in a training checkpoint, as a delay-free policy file.
-
-    VDPO (:class:`~torchrl_teleop.objectives.VDPOLoss`) learns two policies: the
-    delayed one, shipped as the run's ``policy.pt``, and a reference SAC policy on the
-    true current state, which the delayed one is cloned onto. The reference lives only in
-    ``checkpoint.pt``. This writes it as a ``"sac"`` policy file (no delay, the
-    env's own state as input; the env, network and seed of the run's ``policy.pt``), so
-    that :func:`load_policy`, :func:`~torchrl_teleop.evaluation.evaluate` and
-    ``recipes/evaluate.py`` measure it: a delayed policy that fails while its
-    reference succeeds failed to follow it; one whose reference fails too followed a
-    reference that failed.
-
-    Args:
-        run: a VDPO run folder of ``recipes/bsac_freefloating.py`` (its ``checkpoint.pt``
-            and ``policy.pt``), or the path of its ``checkpoint.pt``.
-        out: the file to write (atomically). None: ``reference_policy.pt`` in the run folder.
-
-    Returns:
-        The path written (a :class:`pathlib.Path`).
-
-    Raises:
-        ValueError: the folder lacks either file, or the run is not VDPO's (the other
-            algorithms keep no reference policy).
-
-    Example:
-        >>> import tempfile
-        >>> from torchrl_teleop.policies import export_reference_policy
-        >>> export_reference_policy(tempfile.mkdtemp())  # doctest: +ELLIPSIS
-        Traceback (most recent call last):
-        ...
-        ValueError: run=...: no policy.pt; pass a VDPO run folder of recipes/bsac_freefloating.py (its checkpoint.pt and policy.pt)
-    """
-    run = Path(run)
-    if run.is_file() and run.name == "checkpoint.pt":
-        run = run.parent
-    ckpt_path, policy_path = run / "checkpoint.pt", run / "policy.pt"
-    missing = "pass a VDPO run folder of recipes/bsac_freefloating.py (its checkpoint.pt and policy.pt)"
-    if not policy_path.is_file():
-        raise ValueError(f"run={run}: no policy.pt; {missing}")
-    _, meta = load_policy(policy_path)
-    if meta["algorithm"] != "vdpo":
-        raise ValueError(f"run={run}: its policy is {meta['algorithm']!r}; only a 'vdpo' run keeps a reference "
-                         "policy (allowed values: ['vdpo'])")
-    if not ckpt_path.is_file():
-        raise ValueError(f"run={run}: no checkpoint.pt; {missing}")
-    try:
-        blob = torch.load(ckpt_path, map_location="cpu", weights_only=True)
-    except Exception as e:
-        raise ValueError(f"run={run}: {ckpt_path.name} is not a readable training checkpoint "
-                         f"({type(e).__name__}: {str(e)[:200]})") from None
-    loss_state = blob.get("loss") if isinstance(blob, dict) else None
-    state = {k[len(_REFERENCE_PREFIX):]: v for k, v in (loss_state or {}).items() if k.startswith(_REFERENCE_PREFIX)}
-    if not state:
-        raise ValueError(f"run={run}: {ckpt_path.name} holds no VDPO reference actor ({_REFERENCE_PREFIX}*)")
-    from torchrl_teleop.modules import make_actor
-
-    env = policy_env(meta, policy_path)
-    spec = env_action_spec(env["name"], env["id"], env["kwargs"] if env["name"] != "freefloating" else None)
-    # the first layer's width (the state dict lists the layers in order, as check_policy_meta reads them)
-    in_dim = int(next(v for k, v in state.items() if k.endswith("weight") and v.ndim == 2).shape[1])
-    actor = make_actor(POLICY_KEY["sac"], in_dim, spec, hidden=tuple(meta["hidden"]))
-    actor.load_state_dict(state)
-    out = run / "reference_policy.pt" if out is None else Path(out)
-    extra = {k: meta[k] for k in ("seed", "env_kwargs") if k in meta}
-    extra.update(frames=int(blob.get("frames", meta.get("frames", 0))), reference_of="vdpo")
-    save_policy(out, actor, algorithm="sac", delay=DelayConfig(0), hidden=meta["hidden"], in_dim=in_dim,
-                extra=extra, env=meta.get("env"))
-    return out

@@ -6,7 +6,7 @@ model card ``results/model_cards/<name>.md`` with what it was trained on, the co
 that trained it and its held-out results.
 
 Example:
-    >>> from torchrl_teleop import pretrained
+    >>> from torchrl_teleop.policies import pretrained
     >>> pretrained.list_policies()
     ['bsac_d6', 'bsac_d6_obstacle_avoidance', 'bsac_d6_obstacles', 'mapping_d6', 'sac_d6', 'sacas_d6']
     >>> policy = pretrained.load("bsac_d6")
@@ -62,7 +62,7 @@ def results_dir(root: str | os.PathLike | None = None) -> Path:
         where, how = Path(os.environ[RESULTS_ENV_VAR]), f"${RESULTS_ENV_VAR}"
     else:
         where = data_dir("torchrl_teleop._results", "results", f"*{_SUFFIX}")
-        where, how = (where or Path(__file__).resolve().parent / "_results"), "the package data torchrl_teleop._results"
+        where, how = (where or Path(__file__).resolve().parents[1] / "_results"), "the package data torchrl_teleop._results"
     if not where.is_dir() or not any(where.glob(f"*{_SUFFIX}")):
         raise FileNotFoundError(
             f"no shipped policies (*{_SUFFIX}) in {where} (from {how}). They live in results/ of a source "
