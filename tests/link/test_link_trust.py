@@ -156,8 +156,9 @@ def test_an_attacker_on_loopback_changes_no_outcome_and_breaks_no_process():
     datagram and replaying, re-checksumming, forging and spoofing, every episode ends as it
     does without one (and as in process), no process crashes or hangs, the attack is in the
     counts, and the watchdog never fires."""
-    # Twice slower than real time: the attacker shares the host's cores with the three processes.
-    link = LinkConfig.named("c-6", time_scale=2.0)
+    # Four times slower than real time: the attacker shares the host's cores with the three processes
+    # and, under pytest-xdist, with another worker's tests.
+    link = LinkConfig.named("c-6", time_scale=4.0)
     ref = in_process_evaluate("predictive", link, episodes=3, seed=0)
     tries = []
     for attempt in range(3):

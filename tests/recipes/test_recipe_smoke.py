@@ -217,8 +217,10 @@ def test_a_crafted_policy_or_checkpoint_is_refused_without_running_it(tmp_path, 
             pickle.dump({"format": "torchrl-teleop-policy/1", "x": _Boom()}, f)
     with pytest.raises(ValueError, match="policy.pt"):
         evaluate_script.main([str(tmp_path / "policy.pt"), "--episodes", "1"])
+    from torchrl_teleop.trainers.checkpoint import load_checkpoint
+
     with pytest.raises(ValueError, match="checkpoint.pt"):
-        recipe.load_checkpoint(tmp_path / "checkpoint.pt")
+        load_checkpoint(tmp_path / "checkpoint.pt")
     assert not (tmp_path / "pwned").exists()
 
 

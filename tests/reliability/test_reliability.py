@@ -377,7 +377,7 @@ def test_files_follow_the_umask(tmp_path):
 def test_a_grid_whose_launcher_dies_leaves_no_training_behind(tmp_path):
     """kill -9 of a grid's launching process ends its joblib workers too: nothing keeps
     training or holding the cell's lock, so an immediate rerun resumes the cell."""
-    from run_folder import RunLock
+    from torchrl_teleop.trainers.run_folder import RunLock
 
     cell = tmp_path / "grid" / "c-2" / "bsac-s0"
     cmd = [sys.executable, str(RECIPE), "-m", "+grid=fig5", f"run.root={tmp_path / 'grid'}", *SMALL,

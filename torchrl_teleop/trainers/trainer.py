@@ -6,15 +6,20 @@ buffer, and trains with torchrl's ``Collector`` and ``ReplayBuffer``; evaluation
 export, checkpointing, the Polyak actor and the actor warm-up are hooks
 (:mod:`~torchrl_teleop.trainers.hooks`).
 
-Why not torchrl's own ``Trainer``: it carries the hook stages this trainer borrows
-(``register_op``, hook objects with ``register`` / ``state_dict``), but at torchrl 0.15
-its optimisation step is one optimizer over the summed loss terms, where the updater here
-steps the actor, critic and temperature groups with their own rates, the policy delay and
-Polyak targets (:class:`~torchrl_teleop.objectives.BSACUpdater`); its checkpoint is a
-``torch.save`` of the trainer and hook states, where this one must be atomic, load with
-``weights_only=True`` and restore the replay buffer slot for slot with its write cursor and
-the env seed's progress; and a resumed run must learn as an uninterrupted one would up to
-the resume. So the loop is written here, in the stages of torchrl's.
+Why not torchrl's own ``Trainer`` (torchrl 0.15): this trainer borrows its shape (hook
+objects with ``register`` / ``state_dict``, ops registered on named stages with
+``register_op``), and torchrl's checkpoint is atomic and loads with ``weights_only`` as this
+one does. It is not a subclass because what the runs already committed depend on is not
+what torchrl's loop does: (1) the update is :class:`~torchrl_teleop.objectives.BSACUpdater`'s
+grouped step (actor, critic and temperature at their own rates, the policy delay, one fused
+Adam and Polyak step), where torchrl's optimisation step sums the loss terms into one
+optimizer step; (2) the order of one batch (record the episodes, store, update, sync the
+policy's weights, log, evaluate, checkpoint) and the random stream it consumes must stay
+bitwise those of the recipe's loop (``benchmarks/learning_ab.py``); (3) resume must read the
+checkpoints of runs in progress (:data:`~torchrl_teleop.trainers.checkpoint.CHECKPOINT_FORMAT`):
+the replay buffer slot for slot with its write cursor, the env seed moved on by the batches
+already collected, the csv logs and snapshots cut back to the checkpoint. The loop is
+written here, in torchrl's stages, small enough to read in one sitting.
 
 Example:
     >>> import contextlib, io, tempfile
