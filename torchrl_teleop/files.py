@@ -22,13 +22,15 @@ from pathlib import Path
 
 import torch
 
-def atomic_write_bytes(path, data: bytes) -> None:
-    """Write ``data`` to ``path`` so that a reader never sees a half-written file."""
+def atomic_write_bytes(path, data: bytes, mode: int | None = None) -> None:
+    """Write ``data`` to ``path`` so that a reader never sees a half-written file; the file's
+    permissions are ``mode`` (e.g. ``0o600`` for a secret), or follow the umask like ``open()``."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
-        os.fchmod(fd, 0o666 & ~_umask())  # mkstemp creates 0600; the result follows the umask like open() does
+        # mkstemp creates 0600 (a secret is never readable by others, not even for an instant)
+        os.fchmod(fd, 0o666 & ~_umask() if mode is None else mode)
         with os.fdopen(fd, "wb") as f:
             f.write(data)
             f.flush()

@@ -30,8 +30,6 @@ from __future__ import annotations
 
 import os
 import secrets
-import tempfile
-from pathlib import Path
 
 from .packets import KEY_SIZE
 
@@ -66,18 +64,9 @@ def write_key_file(path, key: bytes) -> None:
     """Writes ``key`` as hex to ``path`` atomically, readable by its owner only (mode 0600)."""
     if not isinstance(key, bytes) or len(key) != KEY_SIZE:
         raise ValueError(f"key must be {KEY_SIZE} bytes")
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")  # created 0600
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(key.hex() + "\n")
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    from torchrl_teleop.files import atomic_write_bytes
+
+    atomic_write_bytes(path, (key.hex() + "\n").encode(), mode=0o600)
 
 
 def resolve_key(key: bytes | None = None, key_file=None, environ=None) -> tuple[bytes, str]:
