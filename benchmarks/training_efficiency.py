@@ -1,8 +1,8 @@
 """Env steps and wall clock to the first held-out >= 0.95 policy, per training variant,
 measured side by side on one machine (issue 24's benchmark).
 
-    python benchmarks/training_efficiency.py --out results/efficiency                 # c-6, c-8, seeds 0-2
-    python benchmarks/training_efficiency.py --out /tmp/eff --scenarios c-6 --seeds 0 --variants today fast
+    python benchmarks/training_efficiency.py --out runs/efficiency                    # c-6, c-8, seeds 0-2 (results/efficiency/<benchmark>/ holds the committed ones)
+    python benchmarks/training_efficiency.py --out /tmp/eff --scenarios c-6 --seeds 0 --variants paper nstep3
 
 Each variant trains its (scenario, seed) runs one after another, the variants at the same
 time, one process per variant at one thread each (so that they share the machine's load;
@@ -20,8 +20,8 @@ the recipe's final-evaluation seed, never used in training). Per run the table g
 
 The summary gives per variant the worst seed's steps@0.95, the mean wall@0.95, and
 cells per machine-hour (``3600 / mean wall@0.95``, one core per run), and, for the runs that
-``today`` trained too (same scenario and seed), the ratio of each variant's wall clock to
-today's, to the first 0.95 and for the whole run (the A/B). Runs resume and
+``paper`` trained too (same scenario and seed), the ratio of each variant's wall clock to
+paper's, to the first 0.95 and for the whole run (the A/B). Runs resume and
 finished runs are skipped, so the benchmark can be stopped and started again. The CPU
 model, the threads and the load average are printed with the table and stored in
 ``<out>/efficiency.json``; ``<out>/efficiency.md`` holds the table.
@@ -47,26 +47,26 @@ ROOT = Path(__file__).resolve().parents[1]
 #: The training variants: recipe overrides on top of the recipe's defaults.
 VARIANTS = {
     # the recipe's defaults (the paper's SAC settings), 80k env steps
-    "today": ["collector.total_frames=80000"],
+    "paper": ["collector.total_frames=80000"],
     # 3-step targets, LayerNorm critics, learning rate 1e-3, entropy target -6 (-2 dim(A)), 40k env steps
-    "fast": ["collector.total_frames=40000", "optim.n_step=3", "network.layer_norm=true", "optim.lr=0.001",
+    "nstep3": ["collector.total_frames=40000", "optim.n_step=3", "network.layer_norm=true", "optim.lr=0.001",
              "optim.target_entropy=-6"],
     # the same with the default entropy target -dim(A) = -3 (measured first; kept for the record)
-    "fast_te3": ["collector.total_frames=40000", "optim.n_step=3", "network.layer_norm=true", "optim.lr=0.001"],
-    # fast with the temperature starting at 0.1 instead of 1.0 (probed on an AMD EPYC; kept for the record)
-    "fast_a01": ["collector.total_frames=40000", "optim.n_step=3", "network.layer_norm=true", "optim.lr=0.001",
+    "nstep3_te3": ["collector.total_frames=40000", "optim.n_step=3", "network.layer_norm=true", "optim.lr=0.001"],
+    # nstep3 with the temperature starting at 0.1 instead of 1.0 (probed on an AMD EPYC; kept for the record)
+    "nstep3_a01": ["collector.total_frames=40000", "optim.n_step=3", "network.layer_norm=true", "optim.lr=0.001",
                  "optim.target_entropy=-6", "optim.alpha_init=0.1"],
     # CrossQ (Bhatt et al., ICLR 2024): batch-normalised critics without target networks, the
     # actor every 3rd update, Adam beta1 0.5, learning rate 1e-3; one-step targets, 40k env steps
     "crossq": ["collector.total_frames=40000", "optim.crossq=true", "optim.actor_every=3", "optim.adam_beta1=0.5",
                "optim.lr=0.001"],
     # crossq, evaluating and shipping a Polyak average of the actor (rho 0.999 per update)
-    "crossq_p": ["collector.total_frames=40000", "optim.crossq=true", "optim.actor_every=3", "optim.adam_beta1=0.5",
+    "crossq_polyak": ["collector.total_frames=40000", "optim.crossq=true", "optim.actor_every=3", "optim.adam_beta1=0.5",
                  "optim.lr=0.001", "optim.actor_polyak=0.999"],
     # crossq with the actor's learning rate at 3e-4 (the critic's stays 1e-3)
     "crossq_alr": ["collector.total_frames=40000", "optim.crossq=true", "optim.actor_every=3", "optim.adam_beta1=0.5",
                    "optim.lr=0.001", "optim.actor_lr=0.0003"],
-    # CrossQ's critics with fast's 3-step targets and entropy target -6
+    # CrossQ's critics with nstep3's 3-step targets and entropy target -6
     "crossq_n3": ["collector.total_frames=40000", "optim.crossq=true", "optim.actor_every=3", "optim.adam_beta1=0.5",
                   "optim.lr=0.001", "optim.n_step=3", "optim.target_entropy=-6"],
 }
@@ -152,7 +152,7 @@ def main(argv=None) -> dict:
     p.add_argument("--out", type=Path, required=True, help="the folder of the runs and the results")
     p.add_argument("--scenarios", nargs="+", default=["c-6", "c-8"], help="delay scenarios (recipe delay=...)")
     p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2], help="training seeds")
-    p.add_argument("--variants", nargs="+", default=["today", "fast"], choices=list(VARIANTS),
+    p.add_argument("--variants", nargs="+", default=["paper", "nstep3"], choices=list(VARIANTS),
                    help="variants trained side by side (see VARIANTS)")
     p.add_argument("--every", type=int, default=5000, help="frames between snapshots (and periodic evaluations)")
     p.add_argument("--report", action="store_true",
@@ -202,19 +202,19 @@ def main(argv=None) -> dict:
         result["summary"][v] = summ
         lines.append(f"| {v} | {len(hit)}/{len(rs)} (of {summ['of']}) | {summ['worst_steps'] or '-'} | {_fmt(mean_wall, 60)} | "
                      f"{_fmt(summ['cells_per_machine_hour'], digits=1)} | {'holds' if relapse_ok else 'broken'} |")
-    # the A/B against today's recipe: per (scenario, seed) trained by both, the ratio of the
+    # the A/B against paper's recipe: per (scenario, seed) trained by both, the ratio of the
     # wall clock to the first held-out 0.95 and of the whole run's wall clock
-    if "today" in runs and any(v != "today" for v in runs):
-        lines += ["", "| variant | paired runs (with today) | wall@0.95 / today's (mean, max) | "
-                  "run wall / today's (mean, max) |", "| --- | --- | --- | --- |"]
+    if "paper" in runs and any(v != "paper" for v in runs):
+        lines += ["", "| variant | paired runs (with paper) | wall@0.95 / paper's (mean, max) | "
+                  "run wall / paper's (mean, max) |", "| --- | --- | --- | --- |"]
         for v, by_s in runs.items():
-            if v == "today":
+            if v == "paper":
                 continue
-            pairs = [(r, runs["today"][s][k]) for s, by_k in by_s.items() for k, r in by_k.items() if k in runs["today"][s]]
+            pairs = [(r, runs["paper"][s][k]) for s, by_k in by_s.items() for k, r in by_k.items() if k in runs["paper"][s]]
             hit = [a["wall_at_target"] / b["wall_at_target"] for a, b in pairs
                    if a["wall_at_target"] is not None and b["wall_at_target"] is not None]
             tot = [a["wall_total"] / b["wall_total"] for a, b in pairs]
-            result["summary"][v]["vs_today"] = {"pairs": len(pairs), "wall_at_target_ratio": hit, "run_wall_ratio": tot}
+            result["summary"][v]["vs_paper"] = {"pairs": len(pairs), "wall_at_target_ratio": hit, "run_wall_ratio": tot}
             lines.append(f"| {v} | {len(pairs)} | "
                          + (f"{statistics.mean(hit):.2f}, {max(hit):.2f}" if hit else "-") + " | "
                          + (f"{statistics.mean(tot):.2f}, {max(tot):.2f}" if tot else "-") + " |")

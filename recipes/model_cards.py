@@ -29,11 +29,11 @@ ROOT = Path(__file__).resolve().parents[1]
 CARDS = ROOT / "results" / "model_cards"
 #: The run folder (with its stored config) of each shipped policy.
 RUNS = {
-    "bsac_d6": "results/runs/bsac-d6-s0",
-    "sacas_d6": "results/runs/sacas-d6-s0",
-    "mapping_d6": "results/runs/mapping-d6-s0",
-    "sac_d6": "results/runs/sac-d6-s0",
-    "bsac_d6_obstacles": "results/runs/bsac-obstacles-side-d6-s0",
+    "bsac_d6": "results/grid/c-6/bsac-s0",
+    "sacas_d6": "results/grid/c-6/sacas-s0",
+    "mapping_d6": "results/grid/c-6/mapping-s0",
+    "sac_d6": "results/grid/none/sac-s0",
+    "bsac_d6_obstacles": "results/obstacles/runs/side",
     "bsac_d6_obstacle_avoidance": "results/obstacles/runs/finetune-warmup-cobs10-210k",
 }
 #: The argparse recipe's config.json keys and the Hydra keys that mean the same.

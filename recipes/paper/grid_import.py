@@ -6,7 +6,7 @@ budget, its policy at the budget, and a fresh final evaluation on the grid's hel
 Nothing before the budget depends on the total budget (no schedule), so the policy at
 70k frames of a longer run is the final policy of a 70k run.
 
-    python recipes/paper/grid_import.py results/runs/bsac-d6-s0 --policy results/bsac_d6_policy.pt \\
+    python recipes/paper/grid_import.py runs/bsac-d6-s0 --policy results/bsac_d6_policy.pt \\
         seed=0 delay=c-6 algorithm=bsac
 
 The cell's ``eval.json`` records ``imported_from`` and the wall-clock of the original run

@@ -4,7 +4,7 @@ beside BPQL's published ones, a table at 50k/100k/150k/200k env steps, and the i
     python recipes/paper/plot_gym_benchmark.py                # results/gym_benchmark -> runs/plots/gym_benchmark/gym_benchmark.{md,png,csv}
     python recipes/paper/plot_gym_benchmark.py --out results/gym_benchmark # the committed tables
     python recipes/paper/plot_gym_benchmark.py --out results/gym_benchmark \
-        --arm "orthogonal init=results/gym_benchmark_orthogonal"            # another root's cells beside them
+        --arm "orthogonal init=results/gym_benchmark/orthogonal"            # another root's cells beside them
 
 Reads the cells of ``recipes/grid/bpql.yaml`` under ``--cells``
 (``<env id>/d9-o5-jo0-ja0/<algorithm>-s<seed>/metrics.csv``: the mean return of 10
@@ -64,7 +64,7 @@ def parse_arm(text: str) -> tuple[str, Path]:
     label, sep, folder = text.partition("=")
     label, folder = label.strip(), folder.strip()
     if not sep or not label or not folder:
-        raise SystemExit(f"--arm: expected LABEL=FOLDER (for example 'orthogonal init=results/gym_benchmark_orthogonal'), "
+        raise SystemExit(f"--arm: expected LABEL=FOLDER (for example 'orthogonal init=results/gym_benchmark/orthogonal'), "
                          f"got {text!r}")
     path = Path(folder)
     if not path.is_dir():

@@ -26,7 +26,7 @@ DOCS = sorted({ROOT / "README.md", ROOT / "CONTRIBUTING.md", *ROOT.glob("docs/*.
 # Placeholders the docs use for "your file here", and what stands in for them.
 PLACEHOLDERS = {"POLICY": "results/bsac_d6_policy.pt", "P": "results/bsac_d6_policy.pt", "LAYOUT": "side", "S": "0",
                 "D": "runs/x", "RUN": "runs/x", "OUT": "out.json", "LABEL": "label"}
-SUBSTRINGS = {"$K": "0", "<a>": "bsac"}
+SUBSTRINGS = {"$K": "0", "<a>": "bsac", "<name>": "bsac"}
 
 
 def _snippets(path: Path) -> list[str]:
