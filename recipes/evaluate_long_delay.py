@@ -2,13 +2,19 @@
 policy of the long-delay grid and the classical controllers, on the same held-out
 initial states, nominal and under the faults that break a nominal-model predictor.
 
-    # every contender x scenario x case (resumes: rows already in the folder's evaluation*.csv are kept)
-    python recipes/evaluate_long_delay.py evaluate --out results/long_delay
-    # only some of them, e.g. the first look
-    python recipes/evaluate_long_delay.py evaluate --scenarios c-32,c-64 --cases nominal,joint2_T15 --contenders predictive,bsac
-    # the table (long_delay.md) and the figure (long_delay.png) from every evaluation*.csv, and the
-    # learning curves of the grid's cells (long_delay_curves.png; steps to 0.9 / 0.95 in long_delay.md)
+    # a quick look at some of them, into runs/long_delay_eval (the default --out, not tracked)
+    python recipes/evaluate_long_delay.py evaluate --scenarios c-32 --cases nominal,joint2_T15 --contenders predictive,bsac --episodes 5
+    python recipes/evaluate_long_delay.py report                # its table and figures, in runs/long_delay_eval
+    # every contender x scenario x case, 100 episodes: the committed results (resumes: rows already
+    # in the folder's evaluation*.csv are kept; a folder holding rows of another episode count or
+    # evaluation seed is refused, so that report never averages them as seeds)
+    python recipes/evaluate_long_delay.py evaluate --out results/long_delay --csv evaluation_learned.csv
+    # the table (long_delay.md) and the figure of every contender (variants.png) from every evaluation*.csv,
+    # and the learning curves of the grid's cells (long_delay_curves.png; steps to 0.9 / 0.95 in long_delay.md)
     python recipes/evaluate_long_delay.py report --out results/long_delay
+
+Every row records its provenance: ``episodes``, ``seed``, the ``command`` that evaluated it and
+the ``commit`` it ran at.
 
 Scenarios (``recipes/grid/long_delay.yaml``): ``c-16``, ``c-32``, ``c-64`` (d_o = d_a = d/2)
 and ``r-32`` (d_a = 16, d_o = 16 + U{0..16}), at T_m = 0.04 s per control step; and ``none``,
@@ -49,6 +55,7 @@ import json
 import os
 import shlex
 import sys
+import textwrap
 import time
 from dataclasses import dataclass
 from datetime import datetime, timezone
@@ -57,10 +64,10 @@ from typing import Callable, Optional
 
 import torch
 
-from torchrl_teleop.algorithms import deployed_as
+from torchrl_teleop.algorithms import deployed_as, display_label
 from torchrl_teleop.env_factory import DelayConfig
 from torchrl_teleop.envs import ActuatorGain, BaseMass, JointFriction
-from torchrl_teleop.evaluation import Timed, evaluate
+from torchrl_teleop.evaluation import Timed, evaluate, mean_over_seeds
 from torchrl_teleop.files import atomic_write_bytes, figure_png, git_commit, repo_relative
 from torchrl_teleop.modules.controllers import PredictiveController, RobotModel, classical_controller
 from torchrl_teleop.policies import load_policy
@@ -71,6 +78,10 @@ from torchrl_teleop.transforms import PacketLoss, PeriodicJointFailure
 #: ``none`` (no delay: the delay-free SAC ceiling) and the long links, shortest first.
 SCENARIOS = {"none": DelayConfig(0), **{name: scenario(name) for name in ("c-16", "c-32", "r-32", "c-64")}}
 CLASSICAL = ("jacobian", "predictive", "oracle")
+#: The order of the contenders in tables and figures: the controllers, the main grid's algorithms,
+#: then the variants, each beside its algorithm (a contender not named here comes last).
+CONTENDER_ORDER = [*CLASSICAL, "bsac", "sacas", "adsac", "vdpo", "sac", "bsac-dr", "bsac-drf", "pbsac", "pbsac-dr",
+                   "rbsac", "rbsac-ent", "rbsac-ent-t", "rbsac-dr", "rbsac-ent-dr", "vdpo-n3"]
 #: The grid's folder and algorithm name of delay-free SAC (``torchrl_teleop.trainers.config.scenario_name``).
 CEILING = ("none", "sac")
 
@@ -103,8 +114,13 @@ CASES = {
                      lambda: {"transforms_before": [JointFriction(frictionloss=0.1, damping=0.5)]},
                      lambda: _with(JointFriction(frictionloss=0.1, damping=0.5))),
 }
+#: The columns of an ``evaluation*.csv``: each row carries its provenance (``episodes``, ``seed``, the
+#: ``command`` that evaluated it and the ``commit`` it ran at).
 COLUMNS = ["scenario", "case", "contender", "policy_seed", "success_rate", "success_rate_stderr", "steps_mean",
-           "steps_std", "return_mean", "us_per_decision", "episodes", "seed", "wall_s", "source"]
+           "steps_std", "return_mean", "us_per_decision", "episodes", "seed", "wall_s", "source", "command", "commit"]
+#: The columns of the files written before the rows carried their command and commit (read: the
+#: file's ``.json`` names the command and commit of its last writer).
+LEGACY_COLUMNS = COLUMNS[:-2]
 
 
 def finished_cells(root: Path, scenario: str) -> list[tuple[str, int, Path]]:
@@ -134,6 +150,7 @@ def _typed(r: dict) -> dict:
     for k in ("episodes", "seed"):
         r[k] = int(r[k])
     r["policy_seed"] = "" if r["policy_seed"] == "" else int(r["policy_seed"])
+    r["command"], r["commit"] = r.get("command") or "", r.get("commit") or ""
     if not all(isinstance(r[k], str) and r[k] for k in ("scenario", "case", "contender")):
         raise ValueError("empty scenario, case or contender")
     return r
@@ -157,7 +174,8 @@ def read_rows(path: Path) -> list[dict]:
         raw = list(reader)
     except csv.Error as e:
         raise ValueError(f"{path} is not an evaluation CSV ({e}); move it away or delete it") from None
-    if text.strip() and reader.fieldnames != COLUMNS:
+    legacy = reader.fieldnames == LEGACY_COLUMNS
+    if text.strip() and reader.fieldnames != COLUMNS and not legacy:
         raise ValueError(f"{path} is not an evaluation CSV: its header is {reader.fieldnames}, expected {COLUMNS}; "
                          "move it away or delete it to evaluate its rows again")
     if raw and not text.endswith("\n"):  # every row is written whole, with its line end: this one was cut
@@ -169,10 +187,19 @@ def read_rows(path: Path) -> list[dict]:
         try:
             if "_extra" in r or any(v is None for v in r.values()):
                 raise ValueError(f"{len(r.get('_extra', []))} extra field(s)" if "_extra" in r else "missing fields")
+            if legacy:
+                r.update(_legacy_provenance(path))
             rows.append(_typed(r))
         except (TypeError, ValueError, KeyError) as e:
             raise ValueError(f"{path}: line {i + 2} is not an evaluation row ({e}); fix or remove it") from None
     return rows
+
+
+def _legacy_provenance(path: Path) -> dict:
+    """A row of a file without the ``command`` / ``commit`` columns: its file's ``.json``."""
+    meta = path.with_suffix(".json")
+    m = json.loads(meta.read_text()) if meta.is_file() else {}
+    return {"command": m.get("command", ""), "commit": m.get("commit", "")}
 
 
 @contextlib.contextmanager
@@ -243,6 +270,13 @@ def run_evaluate(args, command: str) -> list[dict]:
     contenders = [c.strip() for c in args.contenders.split(",") if c.strip()]
     gains = json.loads(Path(args.gains).read_text())["gains"]
     csv_path = out / args.csv
+    if out.is_dir():
+        held = {(r["episodes"], r["seed"]) for r in all_rows(out)}
+        if held - {(args.episodes, args.seed)}:
+            # report averages a cell's rows as policy seeds: rows of another protocol in one folder would be mixed
+            raise SystemExit(f"{out} holds rows of " + ", ".join(f"{e} episodes, seed {s}" for e, s in sorted(held))
+                             + f"; this evaluation is {args.episodes} episodes, seed {args.seed}, and would be averaged "
+                             "with them: give it a folder of its own (--out runs/long_delay_eval, the default)")
     with folder_lock(out):
         rows = read_rows(csv_path)
         done = {_key(r) for r in all_rows(out)}  # whatever any evaluation*.csv of the folder already holds
@@ -289,7 +323,8 @@ def run_evaluate(args, command: str) -> list[dict]:
                 row.update(success_rate=round(res["success_rate"], 4), success_rate_stderr=round(res["success_rate_stderr"], 4),
                            steps_mean=round(res["steps_mean"], 2), steps_std=round(res["steps_std"], 2),
                            return_mean=round(res["return_mean"], 2), us_per_decision=round(timed.us_per_decision(), 1),
-                           wall_s=round(time.time() - t0, 1), source=repo_relative(source))
+                           wall_s=round(time.time() - t0, 1), source=repo_relative(source), command=command,
+                           commit=meta["commit"])
                 rows = add_row(csv_path, row)
                 done.add(_key(row))
                 meta["date"] = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
@@ -308,28 +343,26 @@ def _order(rows, key, first):
 
 
 def summary(rows: list[dict]) -> dict:
-    """(scenario, case, contender) -> {"success": mean, "steps": mean, "per_seed": [...], "min", "max"}."""
-    groups: dict[tuple, list[dict]] = {}
-    for r in rows:
-        groups.setdefault((r["scenario"], r["case"], r["contender"]), []).append(r)
-    out = {}
-    for k, rs in groups.items():
-        rs = sorted(rs, key=lambda r: str(r["policy_seed"]))
-        s = [r["success_rate"] for r in rs]
-        out[k] = {"success": sum(s) / len(s), "steps": sum(r["steps_mean"] for r in rs) / len(rs), "min": min(s),
-                  "max": max(s), "per_seed": [(r["policy_seed"], r["success_rate"], r["steps_mean"]) for r in rs]}
-    return out
+    """(scenario, case, contender) -> {"success": mean, "steps": mean, "per_seed": [...], "min", "max"}: the
+    mean over policy seeds (:func:`torchrl_teleop.evaluation.mean_over_seeds`, which refuses rows of
+    different episode counts or evaluation seeds in one cell)."""
+    return mean_over_seeds(rows)
 
 
 def to_markdown(rows: list[dict], meta: dict) -> str:
     summ = summary(rows)
     scens = _order(rows, "scenario", list(SCENARIOS))
     cases = _order(rows, "case", list(CASES))
-    conts = _order(rows, "contender", [*CLASSICAL, "bsac", "sacas"])
+    conts = _order(rows, "contender", CONTENDER_ORDER)
     eps = sorted({r["episodes"] for r in rows})
     seeds = sorted({r["seed"] for r in rows})
+    made = {}
+    for r in rows:
+        made.setdefault((r["command"], r["commit"]), []).append(r)
     L = ["# Long links and a wrong robot model", "",
-         f"- command: `{meta.get('command', '')}`; commit `{meta.get('commit', '')}`; written {meta.get('date', '')}",
+         f"- {len(rows)} rows, evaluated by {len(made)} commands (every row of `evaluation*.csv` names its `command` "
+         f"and `commit`); written {meta.get('date', '')}:",
+         *[f"  - {len(rs)} rows: `{c or '(not recorded)'}` at `{k or '?'}`" for (c, k), rs in made.items()],
          f"- {', '.join(map(str, eps))} deterministic episodes per cell, held-out seed {', '.join(map(str, seeds))} "
          "(the same initial states and targets for every contender); gains of the controllers from "
          f"`{meta.get('gains', 'results/classical/tuning.json')}`",
@@ -458,50 +491,48 @@ def targets_markdown(rows: list[dict]) -> str:
 
 
 def to_png(rows: list[dict]) -> bytes:
-    """One panel per case: success against the link, one line per contender (min-max over seeds)."""
+    """Every contender on every link and case, as one heat map per case: a row per contender
+    (its registry label and seeds), a column per link, the cell's colour and number its mean
+    held-out success over seeds (empty: not evaluated). The decision between them is
+    ``results/long_delay/decision.png`` (``recipes/paper/headline.py``)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import numpy as np
 
     summ = summary(rows)
     scens = _order(rows, "scenario", list(SCENARIOS))
     cases = _order(rows, "case", list(CASES))
-    conts = _order(rows, "contender", [*CLASSICAL, "bsac", "sacas"])
+    conts = _order(rows, "contender", CONTENDER_ORDER)
     ncol = min(4, len(cases))
     nrow = -(-len(cases) // ncol)
-    fig, axes = plt.subplots(nrow, ncol, figsize=(3.6 * ncol, 3.0 * nrow), squeeze=False, sharey=True)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(2.2 + 2.1 * ncol, 0.6 + (0.22 * len(conts) + 0.6) * nrow),
+                             squeeze=False, sharey=True)
+    cmap = matplotlib.colormaps["RdYlGn"].with_extremes(bad="#eeeeee")
     for ax, case in zip(axes.flat, cases):
-        for k, c in enumerate(conts):
-            xs, ys, lo, hi = [], [], [], []
-            for i, s in enumerate(scens):
-                v = summ.get((s, case, c))
+        grid = np.full((len(conts), len(scens)), np.nan)
+        for i, c in enumerate(conts):
+            for j, sc in enumerate(scens):
+                v = summ.get((sc, case, c))
                 if v is not None:
-                    xs.append(i)
-                    ys.append(v["success"])
-                    # the mean of equal seeds can round past them (3 x 0.99 / 3 > 0.99): bars are never negative
-                    lo.append(max(0.0, v["success"] - v["min"]))
-                    hi.append(max(0.0, v["max"] - v["success"]))
-            if xs:
-                ax.errorbar(xs, ys, yerr=[lo, hi], marker="o", ms=4, capsize=2, label=c, color=f"C{k}",
-                            ls="--" if c in CLASSICAL else "-")
-        ax.set_title(CASES[case].label if case in CASES else case, fontsize=8)
-        ax.set_xticks(range(len(scens)), scens, fontsize=7)
-        ax.set_ylim(-0.03, 1.03)
-        ax.grid(alpha=0.3)
+                    grid[i, j] = v["success"]
+                    ax.text(j, i, f"{v['success']:.2f}", ha="center", va="center", fontsize=6,
+                            color="black" if 0.25 < v["success"] < 0.9 else "white")
+        ax.imshow(np.ma.masked_invalid(grid), cmap=cmap, vmin=0, vmax=1, aspect="auto")
+        ax.set_title(textwrap.fill(CASES[case].label if case in CASES else case, 34), fontsize=7)
+        ax.set_xticks(range(len(scens)), scens, fontsize=6)
+        ax.tick_params(length=0)
+    seeds = {c: max((len(v["per_seed"]) for (s, k, cc), v in summ.items() if cc == c), default=0) for c in conts}
+    labels = [display_label(c, long=True) + ("" if c in CLASSICAL else f" ({seeds[c]})") for c in conts]
+    for ax in axes[:, 0]:
+        ax.set_yticks(range(len(conts)), labels, fontsize=6)
     for ax in axes.flat[len(cases):]:
         ax.axis("off")
-    for ax in axes[:, 0]:
-        ax.set_ylabel("success rate", fontsize=8)
-    from matplotlib.lines import Line2D
-
-    handles = [Line2D([], [], color=f"C{k}", marker="o", ms=4, ls="--" if c in CLASSICAL else "-", label=c)
-               for k, c in enumerate(conts)]
-    axes.flat[0].legend(handles=handles, fontsize=6, loc="lower left")  # every contender, whichever panels it is in
-    fig.suptitle("Long links (T_m = 0.04 s): success on held-out episodes; dashed: classical controllers, "
-                 "bars: min-max over seeds", fontsize=9)
+    fig.suptitle("Long links (T_m = 0.04 s): mean held-out success over seeds (in brackets: the most seeds of any cell) of every "
+                 "contender; grey: not evaluated", fontsize=8)
     fig.tight_layout()
-    return figure_png(fig)
+    return figure_png(fig, bbox_inches="tight")
 
 
 # ---------------------------------------------------------------- learning curves
@@ -641,11 +672,15 @@ def report(args) -> None:
     meta = {"command": " ; ".join(m["command"] for m in metas), "commit": ", ".join(dict.fromkeys(m["commit"] for m in metas)),
             "date": max((m.get("date", "") for m in metas), default=""), "gains": metas[0]["gains"] if metas else ""}
     curves = learning_curves(Path(args.policies) if args.policies else out)
-    sections = [to_markdown(rows, meta), targets_markdown(rows), curves_markdown(curves, missing=curves_missing(rows, curves))]
+    try:
+        sections = [to_markdown(rows, meta), targets_markdown(rows),
+                    curves_markdown(curves, missing=curves_missing(rows, curves))]
+    except ValueError as e:  # rows of different evaluations in one cell (mean_over_seeds): nothing is written
+        raise SystemExit(f"{out}: {e}") from None
     # each section ends on its last line: one blank line between them, so a table never runs into a heading
     atomic_write_bytes(out / "long_delay.md", "\n".join(s for s in sections if s).encode())
-    atomic_write_bytes(out / "long_delay.png", to_png(rows))
-    print(f"wrote {out / 'long_delay.md'} and {out / 'long_delay.png'} from {len(rows)} rows")
+    atomic_write_bytes(out / "variants.png", to_png(rows))
+    print(f"wrote {out / 'long_delay.md'} and {out / 'variants.png'} from {len(rows)} rows")
     if curves:
         atomic_write_bytes(out / "long_delay_curves.png", curves_png(curves))
         print(f"wrote {out / 'long_delay_curves.png'} from {sum(len(v) for v in curves.values())} cells")
@@ -669,7 +704,7 @@ def main(argv=None):
     e.add_argument("--csv", default="evaluation.csv",
                    help="the file of this process in --out (evaluation*.csv; a second process beside the first "
                         "writes its own, e.g. evaluation_learned.csv; report reads them all)")
-    r = sub.add_parser("report", help="long_delay.md and long_delay.png from evaluation.csv")
+    r = sub.add_parser("report", help="long_delay.md, variants.png and long_delay_curves.png from evaluation*.csv")
     r.add_argument("--out", default="runs/long_delay_eval", help="the folder of evaluation.csv")
     r.add_argument("--policies", default=None,
                    help="the long-delay grid's root, for the learning curves (default: --out)")

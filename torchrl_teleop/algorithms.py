@@ -118,7 +118,12 @@ RESIDUAL_ALGORITHMS = tuple(n for n, s in ALGORITHM_SPECS.items() if s.residual)
 
 #: The run-folder suffixes of a training variant and how a label reads them
 #: (``bsac-dr``: "BSAC, fault randomisation").
-VARIANT_LABELS = {"-drf": "faults + friction randomised", "-dr": "fault randomisation"}
+VARIANT_LABELS = {"-drf": "faults + friction randomised", "-dr": "fault randomisation",
+                  "-ent-dr": "entropy target scaled, fault randomisation", "-ent-t": "entropy target scaled, cost of time",
+                  "-ent": "entropy target scaled", "-n3": "3-step reference targets"}
+#: The labels of the classical controllers that results set beside the learned policies.
+CONTROLLER_LABELS = {"jacobian": "delayed Jacobian", "predictive": "predictor (nominal model)",
+                     "oracle": "predictor (true model)"}
 
 
 def algorithm_spec(algorithm: str) -> AlgorithmSpec:
@@ -129,18 +134,22 @@ def algorithm_spec(algorithm: str) -> AlgorithmSpec:
 def display_label(name: str, long: bool = False) -> str:
     """The label of an algorithm or of a training variant's folder label (``bsac-dr``) in
     tables and figures; ``long``: the label that spells the algorithm out, where the
-    registry gives one (:attr:`AlgorithmSpec.long_label`). A name the registry does not
-    know is returned as it is.
+    registry gives one (:attr:`AlgorithmSpec.long_label`), and a classical controller's
+    (:data:`CONTROLLER_LABELS`). A name the registry does not know is returned as it is.
 
     Example:
         >>> display_label("sac"), display_label("bsac-dr"), display_label("jacobian")
         ('SAC (delay-free)', 'BSAC, fault randomisation', 'jacobian')
         >>> display_label("sacas", long=True), display_label("bsac", long=True)
         ('SACAS (augmented SAC)', 'BSAC')
+        >>> display_label("rbsac-ent-dr"), display_label("jacobian", long=True)
+        ('Residual BSAC, entropy target scaled, fault randomisation', 'delayed Jacobian')
     """
     if name in ALGORITHM_SPECS:
         spec = ALGORITHM_SPECS[name]
         return (spec.long_label or spec.label) if long else spec.label
+    if long and name in CONTROLLER_LABELS:
+        return CONTROLLER_LABELS[name]
     for suffix, text in VARIANT_LABELS.items():
         base = name[: -len(suffix)]
         if name.endswith(suffix) and base in ALGORITHM_SPECS:

@@ -195,3 +195,45 @@ class Timed(TensorDictModuleBase):
     def us_per_decision(self) -> float:
         """Microseconds per decision so far."""
         return 1e6 * self.seconds / max(1, self.decisions)
+
+
+def mean_over_seeds(rows: list[dict], by: tuple = ("scenario", "case", "contender")) -> dict:
+    """The rows of evaluations (one per policy seed, as ``recipes/evaluate_long_delay.py``
+    writes them: ``success_rate``, ``steps_mean``, ``policy_seed``, ``episodes``, ``seed``)
+    grouped by ``by``, each group's mean over its policy seeds: ``{key: {"success", "steps",
+    "min", "max", "per_seed": [(policy_seed, success, steps), ...], "episodes", "seed"}}``.
+
+    Only evaluations of one protocol are averaged: a group whose rows differ in the number
+    of episodes or in the evaluation seed, or that holds one policy seed twice, is a
+    ValueError naming its rows (a 5-episode check is not a seed of a 100-episode result).
+
+    Example:
+        >>> r = lambda s, sr, n=100: {"scenario": "c-64", "case": "nominal", "contender": "bsac", "policy_seed": s,
+        ...                           "success_rate": sr, "steps_mean": 100.0, "episodes": n, "seed": 31337}
+        >>> mean_over_seeds([r(0, 1.0), r(1, 0.9)])[("c-64", "nominal", "bsac")]["success"]
+        0.95
+        >>> mean_over_seeds([r(0, 1.0), r(1, 0.2, n=5)])
+        Traceback (most recent call last):
+        ...
+        ValueError: c-64 nominal bsac: rows of different evaluations cannot be averaged as policy seeds: policy seed 0: 100 episodes, seed 31337; policy seed 1: 5 episodes, seed 31337
+    """
+    groups: dict[tuple, list[dict]] = {}
+    for r in rows:
+        groups.setdefault(tuple(r[k] for k in by), []).append(r)
+    out = {}
+    for key, rs in groups.items():
+        rs = sorted(rs, key=lambda r: str(r["policy_seed"]))
+        protocols = {(int(r["episodes"]), int(r["seed"])) for r in rs}
+        seeds = [str(r["policy_seed"]) for r in rs]
+        if len(protocols) > 1 or len(set(seeds)) < len(seeds):
+            what = "; ".join(f"policy seed {r['policy_seed'] if r['policy_seed'] != '' else '-'}: {r['episodes']} episodes, "
+                             f"seed {r['seed']}" for r in rs)
+            why = ("rows of different evaluations cannot be averaged as policy seeds" if len(protocols) > 1
+                   else "one policy seed evaluated twice")
+            raise ValueError(f"{' '.join(map(str, key))}: {why}: {what}")
+        s = [float(r["success_rate"]) for r in rs]
+        (episodes, seed), = protocols
+        out[key] = {"success": sum(s) / len(s), "steps": sum(float(r["steps_mean"]) for r in rs) / len(rs),
+                    "min": min(s), "max": max(s), "episodes": episodes, "seed": seed,
+                    "per_seed": [(r["policy_seed"], float(r["success_rate"]), float(r["steps_mean"])) for r in rs]}
+    return out

@@ -77,7 +77,19 @@ def test_evaluate_resume_and_report(tmp_path, monkeypatch):
     ld.main(["report", "--out", str(out)])
     md = (out / "long_delay.md").read_text()
     assert "actuators at 60 % torque" in md and "| oracle |" in md and "joint friction" in md
-    assert (out / "long_delay.png").read_bytes()[:4] == b"\x89PNG"
+    assert (out / "variants.png").read_bytes()[:4] == b"\x89PNG"
+    # every row carries its provenance, and the table names the commands
+    assert all(r["command"].startswith("python recipes/evaluate_long_delay.py evaluate") and r["commit"] for r in rows)
+    assert "`python recipes/evaluate_long_delay.py evaluate --scenarios c-16" in md
+    # another episode count (or evaluation seed) into the same folder is refused before any episode, nothing written
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    with pytest.raises(SystemExit, match=r"holds rows of 2 episodes, seed 31337; this evaluation is 5 episodes"):
+        ld.main(["evaluate", "--scenarios", "c-16", "--cases", "nominal", "--contenders", "jacobian", "--episodes", "5",
+                 "--policies", str(root), "--out", str(out)])
+    with pytest.raises(SystemExit, match=r"this evaluation is 2 episodes, seed 7"):
+        ld.main(["evaluate", "--scenarios", "c-16", "--cases", "nominal", "--contenders", "jacobian", "--episodes", "2",
+                 "--seed", "7", "--policies", str(root), "--out", str(out)])
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
 
 
 def test_weak_actuators_break_the_nominal_predictor_not_the_oracle():
@@ -253,3 +265,39 @@ def test_figure_draws_seeds_whose_mean_rounds_past_them():
     summ = ld.summary(rows)
     assert summ["c-64", "nominal", "adsac"]["success"] < 0.99 == summ["c-64", "nominal", "adsac"]["min"]
     assert ld.to_png(rows)[:4] == b"\x89PNG"
+
+
+def test_report_refuses_to_average_rows_of_different_evaluations(tmp_path):
+    """A 5-episode row beside 100-episode rows of the same cell is not a policy seed: report
+    stops with the cell and the rows named, and writes nothing."""
+    out = tmp_path / "out"
+    out.mkdir()
+    rows = [_row("c-64", "nominal", "bsac", 1.0, 110, 0), _row("c-64", "nominal", "bsac", 0.99, 109, 1),
+            _row("c-64", "nominal", "predictive", 1.0, 97)]
+    ld.write_rows(out / "evaluation.csv", rows)
+    ld.write_rows(out / "evaluation_quick.csv", [_row("c-64", "nominal", "bsac", 0.2, 200, 2) | {"episodes": 5}])
+    with pytest.raises(SystemExit, match=r"c-64 nominal bsac: rows of different evaluations cannot be averaged as "
+                                         r"policy seeds: policy seed 0: 100 episodes, seed 31337; policy seed 1: 100 "
+                                         r"episodes, seed 31337; policy seed 2: 5 episodes, seed 31337"):
+        ld.main(["report", "--out", str(out)])
+    assert not (out / "long_delay.md").exists() and not (out / "variants.png").exists()
+    # another evaluation seed is refused as well, and one policy seed twice
+    ld.write_rows(out / "evaluation_quick.csv", [_row("c-64", "nominal", "bsac", 0.2, 200, 2) | {"seed": 0}])
+    with pytest.raises(SystemExit, match="policy seed 2: 100 episodes, seed 0"):
+        ld.main(["report", "--out", str(out)])
+    with pytest.raises(ValueError, match="one policy seed evaluated twice"):
+        ld.summary(rows + [_row("c-64", "nominal", "bsac", 0.5, 150, 1) | {"source": "elsewhere"}])
+    # the same protocol throughout: the report is written
+    (out / "evaluation_quick.csv").unlink()
+    ld.main(["report", "--out", str(out)])
+    assert "| bsac |" in (out / "long_delay.md").read_text()
+
+
+def test_rows_of_a_file_without_provenance_columns_take_its_json(tmp_path):
+    path = tmp_path / "evaluation_old.csv"
+    row = _row("c-32", "nominal", "bsac", 1.0, 79, 0)
+    path.write_text(",".join(ld.LEGACY_COLUMNS) + "\n" + ",".join(str(row[c]) for c in ld.LEGACY_COLUMNS) + "\n")
+    path.with_suffix(".json").write_text(json.dumps({"command": "python recipes/evaluate_long_delay.py evaluate",
+                                                     "commit": "abc1234"}))
+    (r,) = ld.read_rows(path)
+    assert (r["command"], r["commit"], r["episodes"]) == ("python recipes/evaluate_long_delay.py evaluate", "abc1234", 100)
