@@ -13,7 +13,7 @@ A Hydra app: the schema is :class:`torchrl_teleop.trainers.TrainConfig`, the def
     python recipes/bsac_freefloating.py env.name=dm_control env.id=cartpole/swingup   # any dm_control suite task
     python recipes/bsac_freefloating.py run.resume=runs/bsac-c-6-s0       # continue a stopped run
     python recipes/bsac_freefloating.py -m +grid=fig5                     # the paper's Fig. 5 grid (resumable)
-    python recipes/evaluate.py runs/bsac-c-6-s0/policy.pt --episodes 100 --seed 7 --json out.json
+    python recipes/evaluate.py runs/bsac-c-6-s0/policy.pt --episodes 100 --seed 7 --json runs/eval.json
 
 A run writes into its folder (``run.out_dir``, default ``runs/<algorithm>-<scenario>-s<seed>``):
 ``config.yaml`` (the full resolved config), ``metrics.csv`` (a row per evaluation),

@@ -10,7 +10,7 @@ history K covers; a link that needs more is refused before any episode.
     python recipes/evaluate.py bsac_d6 --episodes 100 --seed 31337                # a shipped policy by name (or --name bsac_d6)
     python recipes/evaluate.py runs/bsac-c-6-s0                                   # a run folder: its policy.pt
     python recipes/evaluate.py results/bsac_d6_policy.pt --delay 4                # another round trip (split evenly)
-    python recipes/evaluate.py results/bsac_d6_policy.pt --obs-jitter 2 --json out.json
+    python recipes/evaluate.py results/bsac_d6_policy.pt --delay 4 --obs-jitter 2 --json runs/eval.json
     python recipes/evaluate.py results/sac_d6_policy.pt --delay 6                 # delay-free SAC deployed under delay
     python recipes/evaluate.py results/bsac_d6_obstacles_policy.pt --obstacles 1 --obstacle-layout beyond
     python recipes/evaluate.py POLICY --terminate-on-collision 0   # count contacts without ending the episode
@@ -28,6 +28,7 @@ records it under ``"warnings"``.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import sys
 import tempfile
@@ -37,6 +38,7 @@ from pathlib import Path
 
 import torch
 
+from torchrl_teleop.files import refuse_quick_into_tracked
 from torchrl_teleop.algorithms import deployed_as
 from torchrl_teleop.envs import OBSTACLE_LAYOUTS
 from torchrl_teleop.env_factory import INITIAL_COMMANDS, DelayConfig
@@ -46,12 +48,21 @@ from torchrl_teleop.policies import check_policy_covers, load_policy
 from torchrl_teleop.policies import policy_env
 from torchrl_teleop.scenarios import HELD_OUT_SEED
 from torchrl_teleop.trainers.checkpoint import export_reference_policy, is_checkpoint
-from torchrl_teleop.trainers.run_folder import BEST_POLICY_FILE, CHECKPOINT_FILE, POLICY_FILE
+from torchrl_teleop.trainers.run_folder import BEST_POLICY_FILE, CHECKPOINT_FILE, EVAL_FILE, POLICY_FILE
+
+
+class _Help(argparse.ArgumentDefaultsHelpFormatter):
+    """The defaults in the help, except where the help says its own default or there is none."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if "default" in text or action.default is None or action.default is False or action.default is argparse.SUPPRESS:
+            return text
+        return super()._get_help_string(action)
 
 
 def parse_args(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0],
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0], formatter_class=_Help)
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("policy", nargs="?", help="a policy file (policy.pt of a run, results/*_policy.pt), a run folder "
                                               "(its policy.pt) or a shipped name (bsac_d6, see --name)")
@@ -133,8 +144,11 @@ def main(argv=None) -> dict:
     if args.json:  # fail now, not after the evaluation
         out = Path(args.json)
         parent = out.parent if str(out.parent) else Path(".")
+        with contextlib.suppress(OSError):  # runs/eval.json in a fresh checkout: its folder is made
+            parent.mkdir(parents=True, exist_ok=True)
         if not parent.is_dir() or not os.access(parent, os.W_OK):
             raise ValueError(f"--json {args.json}: the folder {parent} does not exist or is not writable")
+        refuse_quick_into_tracked(args.episodes, args.json, flag="--json")
     torch.set_num_threads(args.threads)
     if args.reference:
         if args.policy is None:
@@ -142,6 +156,12 @@ def main(argv=None) -> dict:
         src = Path(args.policy)
         run = src if src.is_dir() else src.parent
         # A run folder one may not write to (a read-only checkout): the file goes to a temporary folder.
+        if not (run / CHECKPOINT_FILE).is_file():
+            # a committed grid cell keeps its policy, never its checkpoint (.gitignore): say so, no traceback
+            raise SystemExit(f"--reference: {run} has no {CHECKPOINT_FILE}; the reference policy lives only in a VDPO "
+                             "run's checkpoint, and a committed cell keeps none. Retrain the cell (its config.yaml "
+                             f"gives the run) and pass the new run folder; {run / EVAL_FILE} has the held-out "
+                             "result of the delayed policy")
         out = None if not run.is_dir() or os.access(run, os.W_OK) else Path(tempfile.mkdtemp()) / "reference_policy.pt"
         args.policy = str(export_reference_policy(run, out))
         print(f"{src}: VDPO's reference policy written to {args.policy}")

@@ -53,6 +53,7 @@ from pathlib import Path
 
 import torch
 
+from torchrl_teleop.files import refuse_quick_into_tracked
 from torchrl_teleop.env_factory import DelayConfig
 from torchrl_teleop.evaluation import Timed, evaluate
 from torchrl_teleop.files import atomic_write_bytes, atomic_write_json, figure_png, git_commit
@@ -413,6 +414,8 @@ def main(argv=None):
     mg.add_argument("--replace", action="store_true",
                     help="rows of --from replace the rows of --out for the same group, case and controller")
     args = p.parse_args(argv)
+    if args.stage == "evaluate":
+        refuse_quick_into_tracked(args.episodes, args.out)
     torch.set_num_threads(1)
     command = shlex.join(["python", "recipes/evaluate_classical.py", *(sys.argv[1:] if argv is None else argv)])
     if args.stage == "plot":

@@ -64,6 +64,7 @@ from typing import Callable, Optional
 
 import torch
 
+from torchrl_teleop.files import refuse_quick_into_tracked
 from torchrl_teleop.algorithms import deployed_as, display_label
 from torchrl_teleop.env_factory import DelayConfig
 from torchrl_teleop.envs import ActuatorGain, BaseMass, JointFriction
@@ -270,6 +271,7 @@ def run_evaluate(args, command: str) -> list[dict]:
     contenders = [c.strip() for c in args.contenders.split(",") if c.strip()]
     gains = json.loads(Path(args.gains).read_text())["gains"]
     csv_path = out / args.csv
+    refuse_quick_into_tracked(args.episodes, out)
     if out.is_dir():
         held = {(r["episodes"], r["seed"]) for r in all_rows(out)}
         if held - {(args.episodes, args.seed)}:

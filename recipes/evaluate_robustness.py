@@ -47,6 +47,7 @@ from pathlib import Path
 import torch
 from tqdm import tqdm
 
+from torchrl_teleop.files import refuse_quick_into_tracked
 from torchrl_teleop._paper import ROBUSTNESS as PAPER
 from torchrl_teleop.env_factory import DelayConfig
 from torchrl_teleop.evaluation import evaluate
@@ -192,6 +193,7 @@ def parse_args(argv=None):
 
 def main(argv=None) -> list[dict]:
     args = parse_args(argv)
+    refuse_quick_into_tracked(args.episodes, args.out)
     torch.set_num_threads(args.threads)
     if args.list:
         for s in scenarios(DelayConfig(delay=6), list(range(7))).values():

@@ -21,6 +21,7 @@ import shlex
 import sys
 from pathlib import Path
 
+from torchrl_teleop.files import refuse_quick_into_tracked
 from torchrl_teleop.envs import OBSTACLE_LAYOUTS
 from torchrl_teleop.env_factory import DelayConfig
 from torchrl_teleop.files import atomic_write_bytes, atomic_write_json
@@ -100,6 +101,7 @@ def main(argv=None) -> list:
     p.add_argument("--out", type=Path, default=Path("runs/obstacle_variants"),
                    help="folder for the variants table, JSON and figure (name results/obstacles to update the committed table)")
     args = p.parse_args(argv)
+    refuse_quick_into_tracked(args.episodes, args.out)
     layouts = [s for s in args.layouts.split(",") if s]
     for layout in layouts:
         if layout not in OBSTACLE_LAYOUTS:

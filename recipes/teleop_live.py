@@ -1,7 +1,7 @@
 """A policy or controller over a live link: robot, relay and ground agent in three processes.
 
     python recipes/teleop_live.py --policy bsac_d6 --link c-6 --episodes 20
-    python recipes/teleop_live.py --policy bsac_d6 --link r-6 --episodes 50 --compare --json out.json
+    python recipes/teleop_live.py --policy bsac_d6 --link r-6 --episodes 50 --compare --json runs/teleop_live.json
     python recipes/teleop_live.py --policy predictive --link c-6 --loss 0.2 --episodes 50
     python recipes/teleop_live.py --policy results/bsac_d6_policy.pt --link c-6 --trace-down trace.csv
     python recipes/teleop_live.py --policy bsac_d6 --link c-6 --time-scale 0.25     # four times faster than real time
@@ -32,6 +32,7 @@ late the processes woke after their ticks.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import platform
@@ -41,6 +42,7 @@ import sys
 import time
 from pathlib import Path
 
+from torchrl_teleop.files import refuse_quick_into_tracked
 from torchrl_teleop.files import atomic_write_json
 from torchrl_teleop.link import LinkConfig, load_trace, run_live
 
@@ -332,8 +334,12 @@ def main(argv=None) -> dict:
         raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
     if args.json:
         parent = Path(args.json).parent
+        with contextlib.suppress(OSError):  # runs/eval.json in a fresh checkout: its folder is made
+            parent.mkdir(parents=True, exist_ok=True)
         if not parent.is_dir() or not os.access(parent, os.W_OK):
             raise ValueError(f"--json {args.json}: the folder {parent} does not exist or is not writable")
+        # the committed live-link runs are 50 episodes each (results/live_link)
+        refuse_quick_into_tracked(args.episodes, args.json, published=50, flag="--json")
     link = build_link(args)
     env_kwargs = policy_env_kwargs(args.policy)
     t0 = time.time()

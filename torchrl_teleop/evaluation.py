@@ -42,7 +42,7 @@ def run_episodes(policy, env, max_steps: int = 250, deterministic: bool = True) 
     collided = torch.zeros(n, dtype=torch.bool)
     steps = torch.full((n,), max_steps, dtype=torch.long)
     returns = torch.zeros(n)
-    defines_success = False
+    defines_success = defines_collision = False
     mode = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
     with set_exploration_type(mode):
         for t in range(max_steps):
@@ -52,6 +52,7 @@ def run_episodes(policy, env, max_steps: int = 250, deterministic: bool = True) 
             active = ~finished
             returns += nxt["reward"].reshape(n) * active
             if "collision" in nxt.keys():
+                defines_collision = True
                 collided |= nxt["collision"].reshape(n) & active
             done = nxt["done"].reshape(n)
             new = done & active
@@ -64,12 +65,13 @@ def run_episodes(policy, env, max_steps: int = 250, deterministic: bool = True) 
                 break
             td = step_mdp(td)
     return {"success": success, "steps": steps, "returns": returns, "collision": collided,
-            "defines_success": defines_success}
+            "defines_success": defines_success, "defines_collision": defines_collision}
 
 
 def summarize(res: dict, seed=None) -> dict:
     """The summary of :func:`run_episodes`; ``success_rate`` (and its stderr) is None where
-    the env defines no success (``res["defines_success"]`` False)."""
+    the env defines no success (``res["defines_success"]`` False), and ``collision_rate`` is
+    left out where it defines no contact flag (``res["defines_collision"]`` False)."""
     steps = res["steps"].double()
     n = steps.numel()
     sr = res["success"].double().mean().item() if res.get("defines_success", True) else None
@@ -81,7 +83,8 @@ def summarize(res: dict, seed=None) -> dict:
         "steps_mean": steps.mean().item(),
         "steps_std": steps.std(unbiased=False).item() if n > 1 else 0.0,
         "return_mean": res["returns"].double().mean().item(),
-        "collision_rate": res["collision"].double().mean().item(),
+        # a task without a contact flag (a Gymnasium or dm_control task) has no collision rate, not 0.0
+        **({"collision_rate": res["collision"].double().mean().item()} if res.get("defines_collision", True) else {}),
     }
 
 

@@ -132,3 +132,42 @@ def cpu_model() -> str:
     except OSError:
         pass
     return platform.processor() or "unknown"
+
+
+#: The episodes per cell of the committed evaluations (``results/``): fewer is a quick check.
+PUBLISHED_EPISODES = 100
+
+
+def tracked(path) -> bool:
+    """Whether ``path`` (a file, or a folder holding files) is tracked by the checkout's git."""
+    p = Path(path).resolve()
+    try:
+        rel = p.relative_to(ROOT)
+    except ValueError:
+        return False
+    try:
+        out = subprocess.run(["git", "ls-files", "--", str(rel)], capture_output=True, text=True, cwd=ROOT, check=True)
+    except (OSError, subprocess.CalledProcessError):
+        return False
+    return bool(out.stdout.strip())
+
+
+def refuse_quick_into_tracked(episodes: int, *paths, published: int = PUBLISHED_EPISODES, flag: str = "--out") -> None:
+    """A quick check (``episodes`` below the committed protocol's ``published``) never writes into
+    committed results: a SystemExit, before anything runs, when one of ``paths`` is a tracked file
+    or a folder of tracked files.
+
+    Example:
+        >>> refuse_quick_into_tracked(5, "runs/quick")            # not tracked: nothing to say
+        >>> refuse_quick_into_tracked(100, "results/classical")   # the committed protocol: allowed
+        >>> refuse_quick_into_tracked(5, "results/classical")
+        Traceback (most recent call last):
+        ...
+        SystemExit: --episodes 5 is a quick check and results/classical holds committed results (100 episodes per cell): give the check an output of its own (--out runs/...)
+    """
+    if episodes >= published:
+        return
+    for path in paths:
+        if path is not None and tracked(path):
+            raise SystemExit(f"--episodes {episodes} is a quick check and {path} holds committed results ({published} "
+                             f"episodes per cell): give the check an output of its own ({flag} runs/...)")

@@ -32,6 +32,7 @@ Example:
 
 from __future__ import annotations
 
+import logging
 import sys
 import time
 from pathlib import Path
@@ -46,6 +47,7 @@ from torchrl_teleop.trainers import builders
 from torchrl_teleop.trainers.checkpoint import apply_checkpoint, load_checkpoint, save_checkpoint
 from torchrl_teleop.trainers.config import delay_config, to_yaml, update_after
 from torchrl_teleop.trainers.hooks import UpdateSchedule, default_hooks
+
 from torchrl_teleop.trainers.loggers import EVAL_COLUMNS, TRAIN_COLUMNS, CsvLog, close_logger, log_scalars, make_logger, replay_logs
 from torchrl_teleop.trainers.run_folder import (
     CHECKPOINT_FILE,
@@ -58,6 +60,9 @@ from torchrl_teleop.trainers.run_folder import (
     restore_best,
     snapshots,
 )
+
+# torchrl's INFO lines ("Initialized LazyTensorStorage ...", with raw colour codes) are not a training's output
+logging.getLogger("torchrl").setLevel(logging.WARNING)
 
 __all__ = ["STAGES", "OffPolicyTrainer"]
 
