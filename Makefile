@@ -17,7 +17,12 @@ $(BIN)/.installed: pyproject.toml
 	$(BIN)/python -m pip install -q -e ".[dev]" --config-settings editable_mode=compat
 	touch $@
 
-.PHONY: install run test bench
+# the docs extra on top of the dev install (its own stamp, so `make test` does not need it)
+$(BIN)/.installed-docs: $(BIN)/.installed pyproject.toml
+	$(BIN)/python -m pip install -q -e ".[docs]" --config-settings editable_mode=compat
+	touch $@
+
+.PHONY: install run test bench docs
 install: $(BIN)/.installed
 
 run: $(BIN)/.installed
@@ -25,6 +30,11 @@ run: $(BIN)/.installed
 
 test: $(BIN)/.installed
 	MUJOCO_GL=egl $(BIN)/python -m pytest -q -n 2 --dist worksteal tests
+
+# the documentation site, into docs/_build/html: the API reference from the docstrings, the
+# pages of docs/, and the tutorials of docs/gallery_src executed (warnings are errors)
+docs: $(BIN)/.installed-docs
+	MUJOCO_GL=egl MPLBACKEND=agg $(BIN)/python -m sphinx -b html -W --keep-going -q docs docs/_build/html
 
 bench: $(BIN)/.installed
 	$(BIN)/python benchmarks/env_throughput.py

@@ -74,6 +74,7 @@ class SimConfig:
     reward: RewardWeights = field(default_factory=RewardWeights)
 
     def validate(self):
+        """Raises a ValueError naming the first setting out of its range."""
         check_choice("mode", self.mode, MODES)
         check_choice("integrator", self.integrator, ("RK4", "Euler", "implicit", "implicitfast"))
         if not (isinstance(self.num_envs, int) and self.num_envs >= 1):

@@ -376,7 +376,8 @@ def watchdog_action_delay(limit: int, *args, **kwargs):
 
     Example (a delay of 2 steps and every command lost: the initial command
     c_{-1} is held, and from the step it is older than 4 steps the watchdog
-    applies zero torque):
+    applies zero torque)::
+
         >>> from torchrl.envs import GymEnv, TransformedEnv
         >>> from torchrl_teleop.link.model import watchdog_action_delay
         >>> from torchrl_teleop.transforms import CommInterruption

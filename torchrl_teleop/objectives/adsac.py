@@ -12,7 +12,7 @@ Here the auxiliary task is the delay-free one (auxiliary delay 0): its state
 is the privileged true state s_t ("belief", docs/keys.md), which every replay
 row carries next to the decision's augmented state x_j. A row is therefore a
 joint sample of (x_j, s_t), and the expectation over the belief b(s | x) is
-the replay average itself. Per row (u_t the applied command):
+the replay average itself. Per row (u_t the applied command)::
 
     y               = r + gamma * (1 - terminated)
                           * (min_i Qtarget_i(s', a'_aux) - alpha_aux * log pi_aux(a'_aux | s')),

@@ -2,7 +2,7 @@
 
 The actor pi(a | x) reads the agent's information (the augmented state x);
 the twin critics Q_i(b, a) read the privileged belief b (the true robot state
-when the command acts, see docs/keys.md and the delay model). Per row:
+when the command acts, see docs/keys.md and the delay model). Per row::
 
     y            = r + gamma * (1 - terminated) * (min_i Qtarget_i(b', a') - alpha * log pi(a' | x')),
                    a' ~ pi(. | x')                                   (Eq. 24's target)

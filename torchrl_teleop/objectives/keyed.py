@@ -266,6 +266,7 @@ class KeyedLoss(LossModule):
 
     @property
     def in_keys(self):
+        """The full paths of the entries the loss reads (``READ_KEYS``, switched-off keys left out)."""
         if self._in_keys is None:
             keys = [self._full(n) for n in self.READ_KEYS]
             self._in_keys = list(dict.fromkeys(k for k in keys if k is not None))

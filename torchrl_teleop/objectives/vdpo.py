@@ -11,7 +11,7 @@ belief of the current state.
 Mapping onto this library (docs/keys.md): the delay-free state is the
 privileged true state s_t (``"belief"``) when the applied command u_t acts;
 the delayed policy reads x_j (``("next", "decision_augmented")``), the
-augmented state the command was decided from. Per row:
+augmented state the command was decided from. Per row::
 
     reference SAC (delay-free, on s; BSACLoss's equations with actor and critic on s):
     y                    = r + gamma * (1 - terminated)      (gamma: the row's discount with n-step rows)

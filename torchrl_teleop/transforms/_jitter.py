@@ -37,6 +37,7 @@ class JitterSampler:
     high: int = 0
 
     def sample(self, send_time: torch.Tensor) -> torch.Tensor:
+        """The extra delay, in ``[0, high]``, of each packet sent at ``send_time`` (int64)."""
         raise NotImplementedError
 
     @property

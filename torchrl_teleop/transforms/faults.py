@@ -11,19 +11,19 @@ Where each one acts, and so where it goes in a ``Compose`` with the delay
 transforms (``experiment.make_env``'s ``transforms_before`` sit between the
 robot and the link, ``transforms_after`` on the agent's side):
 
-============================  =====================  ==========================================
-transform                     acts on                place
-============================  =====================  ==========================================
-:class:`~torchrl_teleop.envs.BaseMass`  the robot (mass)  anywhere (robot side by convention)
-:class:`~torchrl_teleop.envs.BaseMassDecay`  the robot   anywhere, after BaseMass if both
-:class:`PeriodicJointFailure` the applied command    before ActionDelay (its inverse then runs
-:class:`RandomJointFailure`   the applied command    after ActionDelay's, on the command that
-:class:`ActionNoise`          the executed command   arrived at the robot)
-:class:`ObservationNoise`     the telemetry          before ObservationDelay (every packet
-                                                     carries its own reading error)
-:class:`PacketLoss`           a link                 ``fault=`` of ObservationDelay/ActionDelay,
-:class:`CommInterruption`     a link                 or in the Compose of an ObservationDelay
-============================  =====================  ==========================================
+===========================================  =====================  ==========================================
+transform                                    acts on                place
+===========================================  =====================  ==========================================
+:class:`~torchrl_teleop.envs.BaseMass`       the robot (mass)       anywhere (robot side by convention)
+:class:`~torchrl_teleop.envs.BaseMassDecay`  the robot              anywhere, after BaseMass if both
+:class:`PeriodicJointFailure`                the applied command    before ActionDelay (its inverse then runs
+:class:`RandomJointFailure`                  the applied command    after ActionDelay's, on the command that
+:class:`ActionNoise`                         the executed command   arrived at the robot)
+:class:`ObservationNoise`                    the telemetry          before ObservationDelay (every packet
+                                                                    carries its own reading error)
+:class:`PacketLoss`                          a link                 ``fault=`` of ObservationDelay/ActionDelay,
+:class:`CommInterruption`                    a link                 or in the Compose of an ObservationDelay
+===========================================  =====================  ==========================================
 
 Per-env state: the transforms that follow a schedule keep a per-env step
 counter in the tensordict (``"fault_clock"``, steps since the env's reset, as
