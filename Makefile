@@ -35,6 +35,7 @@ test: $(BIN)/.installed
 # pages of docs/, and the tutorials of docs/gallery_src executed (warnings are errors)
 docs: $(BIN)/.installed-docs
 	MUJOCO_GL=egl MPLBACKEND=agg $(BIN)/python -m sphinx -b html -W --keep-going -q docs docs/_build/html
+	touch docs/_build/.built
 
 bench: $(BIN)/.installed
 	$(BIN)/python benchmarks/env_throughput.py

@@ -10,15 +10,17 @@ import os
 import re
 from pathlib import Path
 
-import torchrl_teleop
-
-DOCS = Path(__file__).resolve().parent
-ROOT = DOCS.parent
-
-# Headless MuJoCo for the tutorials that touch the simulator; matplotlib without a display.
+# Headless MuJoCo for the tutorials that touch the simulator; matplotlib without a display;
+# torchrl's INFO lines (storage initialised, ...) kept out of the tutorials' printed output.
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("MPLBACKEND", "agg")
 os.environ.setdefault("WANDB_MODE", "offline")
+os.environ.setdefault("RL_LOGGING_LEVEL", "WARNING")
+
+import torchrl_teleop  # noqa: E402
+
+DOCS = Path(__file__).resolve().parent
+ROOT = DOCS.parent
 
 project = "torchrl-teleop"
 author = "torchrl-teleop contributors"
@@ -81,7 +83,7 @@ napoleon_use_rtype = False
 # cross-references to resolve.
 napoleon_use_param = False
 napoleon_use_keyword = False
-add_module_names = False
+add_module_names = True
 python_use_unqualified_type_names = True
 
 # -- MyST (docs/*.md and the README) ------------------------------------------------------
@@ -107,6 +109,8 @@ sphinx_gallery_conf = {
 # -- HTML --------------------------------------------------------------------------------
 html_theme = "furo"
 html_title = f"torchrl-teleop {release}"
+html_static_path = ["_static"]
+html_favicon = "_static/favicon.svg"
 html_show_sourcelink = False
 html_theme_options = {"navigation_with_keys": True}
 
@@ -121,7 +125,8 @@ html_theme_options = {"navigation_with_keys": True}
 # - a reference to any importable path of a documented object resolves to its page: a
 #   docstring in ``torchrl_teleop.link.launcher`` may write :func:`run_live` for the
 #   function documented as ``torchrl_teleop.link.run_live``;
-# - a private base class (``_common.EnvStatefulTransform``) is shown as its public bases;
+# - a private base class of this project (``_common.EnvStatefulTransform``) is shown as its
+#   public bases;
 # - a Markdown link to a file of the repository outside the site (the README's links into
 #   results/, CONTRIBUTING.md) keeps its text without a link: the site cannot serve the
 #   file. A link to a file that does not exist still fails the build;
@@ -241,8 +246,10 @@ def _resolve_alias(app, env, node, contnode):
 
 def _public_bases(app, name, obj, options, bases):
     def public(base):
-        private = base.__module__.split(".") + base.__qualname__.split(".")
-        if not any(p.startswith("_") and not p.startswith("__") for p in private):
+        # this project's private classes only: another package's base is shown as it is
+        # (torchrl's Transform lives in torchrl.envs.transforms._base)
+        parts = base.__module__.split(".") + base.__qualname__.split(".")
+        if parts[0] != "torchrl_teleop" or not any(p.startswith("_") and not p.startswith("__") for p in parts):
             return [base]
         return [b for parent in base.__bases__ for b in public(parent)]
 

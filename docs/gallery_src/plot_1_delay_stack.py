@@ -68,17 +68,18 @@ print("ages of the first 10 steps:", age[:10].tolist())
 # %%
 # Plotting the link
 # -----------------
-# The pendulum's angle is recovered from ``(cos, sin)``. The held (delayed) angle follows the
-# true one a few steps late, and holds while no newer packet arrives. Below, the command the
-# policy sent and the one the robot applied: the same sequence, two steps later.
-true_angle = torch.atan2(td["belief"][:, 1], td["belief"][:, 0])
-held_angle = torch.atan2(td["observation"][:, 1], td["observation"][:, 0])
-held_angle[age > torch.arange(len(age))] = float("nan")  # nothing has arrived yet
+# The pendulum's observation is ``(cos(angle), sin(angle), angular velocity)``. The held
+# (delayed) ``cos(angle)`` follows the true one a few steps late, and holds while no newer
+# packet arrives. Below, the command the policy sent and the one the robot applied: the same
+# sequence, two steps later.
+true_cos = td["belief"][:, 0]
+held_cos = td["observation"][:, 0].clone()
+held_cos[age > torch.arange(len(age))] = float("nan")  # nothing has arrived yet
 
 fig, (ax0, ax1, ax2) = plt.subplots(3, 1, figsize=(7, 7), sharex=True)
-ax0.plot(true_angle, label="true state (belief)")
-ax0.step(range(len(held_angle)), held_angle, where="post", label="held telemetry")
-ax0.set_ylabel("angle [rad]")
+ax0.plot(true_cos, label="true state (belief)")
+ax0.step(range(len(held_cos)), held_cos, where="post", label="held telemetry")
+ax0.set_ylabel("cos(angle)")
 ax0.legend(loc="upper right")
 ax1.step(range(len(age)), age, where="post", color="C2")
 ax1.set_ylabel("age z_t [steps]")
