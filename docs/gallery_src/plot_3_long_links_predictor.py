@@ -14,6 +14,8 @@ it beside the naive :class:`~torchrl_teleop.modules.controllers.DelayedJacobianC
 gives the predictor a wrong model of the robot.
 """
 
+# sphinx_gallery_thumbnail_number = 2
+
 # %%
 # The links
 # ---------
@@ -87,24 +89,32 @@ fig.suptitle(f"{EPISODES} held-out episodes (seed {HELD_OUT_SEED})")
 fig.tight_layout()
 
 # %%
-# One episode at c-32
-# -------------------
-# The distance from the end effector to the target along one episode (``("next",
-# "distance")``), for both controllers on the same initial state. The naive controller
-# chases where the target was 32 steps ago relative to the arm; the predictor aims from
-# where the arm will be when its command acts.
+# The episodes at c-32
+# --------------------
+# The distance from the end effector to the target (``("next", "distance")``) along the
+# same eight held-out episodes, each curve cut where its episode ends (a capture at 0.05 m,
+# or the 250-step horizon). For the first 32 steps nothing moves: the first telemetry
+# arrives after 16 steps, and the first command acts 16 steps after that. From there the
+# predictor's curves go straight down; the naive controller, acting on a state 16 steps
+# old whose consequences it sees 32 steps late, overshoots, and in two episodes swings the
+# arm away from the target for the rest of the horizon.
 delay = links["c-32"]
-fig, ax = plt.subplots(figsize=(7, 3.2))
-for label, ctrl in controllers(delay).items():
-    env = make_env("bsac", delay, num_envs=1, seed=HELD_OUT_SEED)
-    torch.manual_seed(0)
-    td = env.rollout(250, ctrl, break_when_any_done=True)
+fig, axes = plt.subplots(1, 2, figsize=(9, 3.2), sharey=True)
+for ax, (label, ctrl) in zip(axes, controllers(delay).items()):
+    env = make_env("bsac", delay, num_envs=EPISODES, seed=HELD_OUT_SEED)
+    torch.manual_seed(HELD_OUT_SEED)
+    td = env.rollout(250, ctrl, break_when_any_done=False)
     env.close()
-    ax.plot(td["next", "distance"].reshape(-1), label=f"{label} ({td.shape[-1]} steps)")
-ax.axhline(0.05, color="grey", linestyle=":", label="capture distance")
-ax.set_xlabel("control step")
-ax.set_ylabel("distance to target [m]")
-ax.legend(fontsize=8)
+    distance = td["next", "distance"].squeeze(-1).clone()  # (episodes, steps)
+    done = td["next", "done"].squeeze(-1)
+    ends = torch.where(done.any(1), done.float().argmax(1), torch.full((EPISODES,), 249))
+    distance[torch.arange(distance.shape[1]) > ends.unsqueeze(1)] = float("nan")  # after the episode
+    captured = int((td["next", "success"].squeeze(-1) & (torch.arange(250) <= ends.unsqueeze(1))).any(1).sum())
+    ax.plot(distance.T, linewidth=1)
+    ax.axhline(0.05, color="grey", linestyle=":")
+    ax.set_title(f"{label}: {captured} of {EPISODES} captured")
+    ax.set_xlabel("control step")
+axes[0].set_ylabel("distance to target [m]")
 fig.tight_layout()
 
 # %%
