@@ -144,8 +144,11 @@ def main(argv=None) -> dict:
     if args.json:  # fail now, not after the evaluation
         out = Path(args.json)
         parent = out.parent if str(out.parent) else Path(".")
-        with contextlib.suppress(OSError):  # runs/eval.json in a fresh checkout: its folder is made
-            parent.mkdir(parents=True, exist_ok=True)
+        if not parent.exists() and parent.resolve().is_relative_to(Path("runs").resolve()):
+            # runs/ (scratch, git-ignored) in a fresh checkout: its folder is made; a folder
+            # elsewhere must exist (a typo is refused, not created)
+            with contextlib.suppress(OSError):
+                parent.mkdir(parents=True, exist_ok=True)
         if not parent.is_dir() or not os.access(parent, os.W_OK):
             raise ValueError(f"--json {args.json}: the folder {parent} does not exist or is not writable")
         refuse_quick_into_tracked(args.episodes, args.json, flag="--json")

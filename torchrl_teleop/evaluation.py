@@ -212,13 +212,13 @@ def mean_over_seeds(rows: list[dict], by: tuple = ("scenario", "case", "contende
 
     Example:
         >>> r = lambda s, sr, n=100: {"scenario": "c-64", "case": "nominal", "contender": "bsac", "policy_seed": s,
-        ...                           "success_rate": sr, "steps_mean": 100.0, "episodes": n, "seed": 31337}
+        ...                           "success_rate": sr, "steps_mean": 100.0, "episodes": n, "seed": 7}
         >>> mean_over_seeds([r(0, 1.0), r(1, 0.9)])[("c-64", "nominal", "bsac")]["success"]
         0.95
         >>> mean_over_seeds([r(0, 1.0), r(1, 0.2, n=5)])
         Traceback (most recent call last):
         ...
-        ValueError: c-64 nominal bsac: rows of different evaluations cannot be averaged as policy seeds: policy seed 0: 100 episodes, seed 31337; policy seed 1: 5 episodes, seed 31337
+        ValueError: c-64 nominal bsac: rows of different evaluations cannot be averaged as policy seeds: policy seed 0: 100 episodes, seed 7; policy seed 1: 5 episodes, seed 7
     """
     groups: dict[tuple, list[dict]] = {}
     for r in rows:

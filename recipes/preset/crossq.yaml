@@ -4,7 +4,7 @@
 # 3rd update, Adam beta1 0.5, learning rate 1e-3, one-step targets; the policy that is
 # evaluated and shipped is a Polyak average of the actor (rho 0.999 per update), which keeps
 # the held-out success from dipping late in the run. 40,000 env steps, the budget measured in
-# docs/benchmarks.md#training-efficiency (benchmarks/training_efficiency.py's variant "crossq_p").
+# docs/benchmarks.md#training-efficiency (benchmarks/training_efficiency.py's variant "crossq_polyak").
 #
 #   python recipes/bsac_freefloating.py +preset=crossq                     # BSAC, constant delay 6
 #   python recipes/bsac_freefloating.py +preset=crossq delay=c-8 seed=1

@@ -59,7 +59,7 @@ def test_the_defaults_keep_the_target_critic():
 
 
 def test_the_crossq_preset_is_the_benchmarks_variant():
-    """+preset=crossq trains what docs/benchmarks.md measured as "crossq_p" (CrossQ with the
+    """+preset=crossq trains what docs/benchmarks.md measured as "crossq_polyak" (CrossQ with the
     Polyak-averaged actor), and +preset=paper the recipe's defaults."""
     from _recipes import load_benchmark
     from torchrl_teleop.trainers.config import compose_config, validate
@@ -67,7 +67,7 @@ def test_the_crossq_preset_is_the_benchmarks_variant():
     VARIANTS = load_benchmark("training_efficiency").VARIANTS
 
     preset = validate(compose_config(["+preset=crossq"]))
-    variant = validate(compose_config(VARIANTS["crossq_p"]))
+    variant = validate(compose_config(VARIANTS["crossq_polyak"]))
     assert preset == variant
     assert preset.optim.crossq and preset.optim.actor_polyak == 0.999 and preset.collector.total_frames == 40000
     assert validate(compose_config(["+preset=paper"])) == validate(compose_config([]))
