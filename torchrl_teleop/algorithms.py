@@ -27,7 +27,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-__all__ = ["ALGORITHMS", "ALGORITHM_SPECS", "BSAC_LOSS_ALGORITHMS", "FORECAST_ALGORITHMS", "OWN_LOSS_ALGORITHMS",
+__all__ = ["ALGORITHMS", "ALGORITHM_SPECS", "CONTROLLER_LABELS", "BSAC_LOSS_ALGORITHMS", "FORECAST_ALGORITHMS", "OWN_LOSS_ALGORITHMS",
            "POLICY_KEY", "RESIDUAL_ALGORITHMS", "AlgorithmSpec", "algorithm_spec", "check_algorithm", "deployed_as",
            "display_label"]
 
