@@ -98,10 +98,15 @@ def _normalize_hydra_key_fallback(key: Any) -> NestedKey:
     return key
 
 
-try:
-    from torchrl.trainers.algorithms.configs.common import _normalize_hydra_key as _torchrl_normalize_hydra_key
-except ImportError:  # moved or dropped by torchrl: the same conversion, written out above
-    _torchrl_normalize_hydra_key = _normalize_hydra_key_fallback
+def _torchrl_normalize_hydra_key(key: Any) -> NestedKey:
+    # Imported when first needed: torchrl's configs package registers hundreds of configs in
+    # Hydra's ConfigStore on import (about 1.5 s), which every process that only uses the
+    # transforms (the link's, an evaluation's) would otherwise pay.
+    try:
+        from torchrl.trainers.algorithms.configs.common import _normalize_hydra_key
+    except ImportError:  # moved or dropped by torchrl: the same conversion, written out above
+        _normalize_hydra_key = _normalize_hydra_key_fallback
+    return _normalize_hydra_key(key)
 
 
 def normalize_hydra_key(key: Any) -> NestedKey:

@@ -186,16 +186,27 @@ def scenario(kind: str, d: int) -> DelaySection:
     return delay_section(_link_of(f"{kind}-{d}"))
 
 
-def register_configs() -> None:
-    """Registers ``train_schema``, the ``delay`` group and the component configs
+def register_configs(components: bool = False) -> None:
+    """Registers ``train_schema`` and the ``delay`` group in Hydra's ConfigStore, and with
+    ``components=True`` the component configs too
     (:mod:`torchrl_teleop.trainers.components`: envs, transforms, networks, losses in
-    torchrl's groups) in Hydra's ConfigStore: the library's one Hydra config system
-    (idempotent)."""
+    torchrl's groups): the library's one Hydra config system, in one ConfigStore
+    (idempotent). The recipe composes from the schema alone, so it does not pay for
+    importing torchrl's config package (about 1.5 s per process); importing
+    :mod:`~torchrl_teleop.trainers.components` registers the components as well.
+
+    Example:
+        >>> from hydra.core.config_store import ConfigStore
+        >>> register_configs(components=True)
+        >>> "augment_state.yaml" in ConfigStore.instance().list("transform")
+        True
+    """
     from hydra.core.config_store import ConfigStore
 
-    from torchrl_teleop.trainers.components import register_components
+    if components:
+        from torchrl_teleop.trainers.components import register_components
 
-    register_components()
+        register_components()
     cs = ConfigStore.instance()
     cs.store(name="train_schema", node=TrainConfig)
     for d in SCENARIO_DELAYS:
