@@ -187,13 +187,19 @@ def test_an_attacker_on_loopback_changes_no_outcome_and_breaks_no_process():
 
 
 # ------------------------------------------------------------------ keys
-def test_a_wrong_key_is_reported_by_the_relay_at_the_handshake():
+def _relay(key):
+    """A c-4 relay in a thread: ``(events, stop, thread, ports)``; set ``stop`` and join to end it."""
     events, stop = queue.Queue(), threading.Event()
-    key = new_key()
     th = threading.Thread(target=relay_main, args=({"link": LinkConfig.named("c-4"), "key": key}, events, stop),
                           daemon=True)
     th.start()
     _, _, ports = events.get(timeout=10)
+    return events, stop, th, ports
+
+
+def test_a_wrong_key_is_reported_by_the_relay_at_the_handshake():
+    key = new_key()
+    events, stop, th, ports = _relay(key)
     s = bind_udp()
     try:
         wrong = new_key()
@@ -214,12 +220,8 @@ def test_a_wrong_key_is_reported_by_the_relay_at_the_handshake():
 
 
 def test_a_hello_from_another_address_than_it_declares_pins_nothing():
-    events, stop = queue.Queue(), threading.Event()
     key = new_key()
-    th = threading.Thread(target=relay_main, args=({"link": LinkConfig.named("c-4"), "key": key}, events, stop),
-                          daemon=True)
-    th.start()
-    _, _, ports = events.get(timeout=10)
+    events, stop, th, ports = _relay(key)
     victim, thief = bind_udp(), bind_udp()
     try:
         # A captured HELLO of the robot, replayed from another socket first.
