@@ -27,7 +27,6 @@ import hashlib
 import json
 import re
 import sys
-import textwrap
 from pathlib import Path
 
 from torchrl_teleop.algorithms import display_label

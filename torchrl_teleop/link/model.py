@@ -249,7 +249,6 @@ class LinkConfig:
         if d.blacked_out(step):
             return None
         rng = self._rng[which]
-        key = (which, episode, step)
         if self.paired is not None and (which, episode) in self.paired:
             extra = self.paired[(which, episode)].get(step, 0)
             if extra is None:
